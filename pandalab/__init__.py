@@ -1,0 +1,10 @@
+"""pandalab: model, perceive, plan for and adaptively control the Franka Emika Panda.
+
+The library behind the executable course; each module is one chapter section.
+"""
+
+from pandalab.errors import IKError, PandalabError, PlanningError, SimulationClosedError
+
+__version__ = "0.1.0"
+
+__all__ = ["IKError", "PandalabError", "PlanningError", "SimulationClosedError", "__version__"]

@@ -1,0 +1,432 @@
+r"""The simulated world, the course's ground truth: a Panda on a table in PyBullet.
+
+:class:`PandaSim` steps the arm under torque control at 1 kHz with everything a
+real Panda would feel (identified inertials, optional joint friction, contacts,
+a gripper holding a box) and gives out only what a real robot's sensors give:
+noisy joint readings and eye-in-hand RGB-D images. Its true state (``q``,
+``dq``, object poses) is there for checking results, never for controllers.
+
+Set-up choices, each needed for the simulation to agree with the model
+(:mod:`pandalab.dynamics`) and each tested:
+
+* Link and joint damping are zeroed (Bullet adds 0.04 to every body).
+* The default velocity motors of the arm are disabled (force 0) unless dry
+  friction uses them: a velocity motor with target 0 and force :math:`\mu_j`,
+  left on while the torque is sent every step, is Coulomb friction with true
+  stiction. The solver is iterative: with 50 iterations an arm held by
+  stiction creeps by about 1e-5 rad in 0.2 s, with 200 by about 1e-8.
+* The fingers are held by position motors and coupled by a gear constraint, so
+  they move with the hand as the model assumes (finger accelerations zero).
+* The constraint solver runs all its iterations (residual threshold 0): with
+  Bullet's default early exit the held fingers couple about 1e-2 rad/s^2 of
+  error into the arm; without it one step reproduces the model to 1e-12.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from pandalab import robot
+from pandalab._checks import as_positive, as_vector, check_within
+from pandalab.errors import SimulationClosedError
+from pandalab.friction import JointFriction
+
+ARM_JOINTS = list(range(robot.N_JOINTS))
+"""PyBullet joint indices of the arm."""
+FINGER_JOINTS = [9, 10]
+"""PyBullet joint indices of the two fingers."""
+HAND_LINK = 8
+"""PyBullet link index of ``panda_hand``."""
+GRASP_LINK = 11
+"""PyBullet link index of ``panda_grasptarget``."""
+
+TABLE_SIZE = (1.3, 1.6, 0.05)
+"""Table extent along x, y, z [m]; its top is the plane z = 0."""
+TABLE_CENTRE = (0.35, 0.0, -0.025)
+
+GRASP_FORCE = 70.0
+"""Default squeezing force of the hand [N], the Franka Hand's continuous force."""
+FINGER_SPEED = 0.1
+"""Closing and opening speed of each finger [m/s] (Franka Hand: 0.05 to 0.1)."""
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The eye-in-hand RGB-D camera.
+
+    Mounted at :data:`pandalab.robot.T_HAND_CAMERA`, looking along the hand's z.
+    """
+
+    width: int = 160                  # [px]
+    height: int = 120                 # [px]
+    fov_vertical_deg: float = 45.0    # [deg]
+    near: float = 0.02                # [m]
+    far: float = 2.0                  # [m]
+    depth_noise_std: float = 0.0      # Gaussian noise on metric depth [m]
+    rgb_noise_std: float = 0.0        # Gaussian noise on colour [0..255 levels]
+
+    def intrinsics(self) -> np.ndarray:
+        r"""Pinhole intrinsics :math:`K`, shape (3, 3) [px].
+
+        .. math:: f_y = \frac{H/2}{\tan(\mathrm{fov}/2)},\; f_x = f_y,\;
+                  c_x = W/2,\; c_y = H/2
+
+        Pixel ``(row v, column u)`` has its centre at ``(u + 0.5, v + 0.5)``.
+        """
+        fy = (self.height / 2) / np.tan(np.radians(self.fov_vertical_deg) / 2)
+        return np.array([[fy, 0.0, self.width / 2], [0.0, fy, self.height / 2], [0, 0, 1.0]])
+
+
+@dataclass(frozen=True)
+class CameraImage:
+    """One rendered RGB-D frame.
+
+    ``T_world_camera`` is the optical frame (OpenCV convention: x along image
+    columns, y along rows, z forward), so a pixel at depth ``z`` back-projects to
+    ``T_world_camera @ [z (u - cx)/fx, z (v - cy)/fy, z, 1]``.
+    """
+
+    rgb: np.ndarray             # (H, W, 3) uint8
+    depth: np.ndarray           # (H, W) metric depth along the optical axis [m]
+    segmentation: np.ndarray    # (H, W) int: PyBullet body id, -1 for background
+    K: np.ndarray               # (3, 3) intrinsics [px]
+    T_world_camera: np.ndarray  # (4, 4) camera pose in the world
+
+
+@dataclass(frozen=True)
+class JointReading:
+    """What the joint encoders report: the true state plus Gaussian noise."""
+
+    q: np.ndarray   # (7,) [rad]
+    dq: np.ndarray  # (7,) [rad/s]
+
+
+def _as_friction(friction: str | JointFriction | None) -> JointFriction:
+    if isinstance(friction, JointFriction):
+        return friction
+    return JointFriction.from_name(friction)
+
+
+class PandaSim:
+    r"""The Panda on a table in PyBullet, stepped under torque control.
+
+    Parameters
+    ----------
+    gui : bool
+        Open PyBullet's window instead of the headless DIRECT mode.
+    dt : float
+        Time step [s]; the Panda's control interface runs at 1 kHz.
+    friction : {None, "none", "viscous", "dry"} or JointFriction
+        Joint friction; names take the default levels of
+        :meth:`pandalab.friction.JointFriction.from_name`.
+    seed : int, optional
+        Seed of the sensor noise.
+    joint_noise_std : float
+        Standard deviation of the joint position readings [rad].
+    velocity_noise_std : float
+        Standard deviation of the joint velocity readings [rad/s].
+    camera : CameraConfig
+        The eye-in-hand camera.
+    table : bool
+        Put the table (top at z = 0) under the robot.
+    solver_iterations : int
+        Constraint-solver iterations per step (dry friction on 7 coupled joints
+        needs at least 5).
+
+    Examples
+    --------
+    >>> with PandaSim() as sim:
+    ...     sim.reset(robot.Q_READY)
+    ...     sim.step(np.zeros(7))
+    ...     bool(sim.q[3] < 0)
+    True
+    """
+
+    def __init__(self, gui: bool = False, dt: float = 1e-3,
+                 friction: str | JointFriction | None = None, seed: int | None = None,
+                 joint_noise_std: float = 0.0, velocity_noise_std: float = 0.0,
+                 camera: CameraConfig | None = None, table: bool = True,
+                 solver_iterations: int = 50):
+        self.dt = as_positive(dt, "dt", upper=0.01)
+        self.friction = _as_friction(friction)
+        self.joint_noise_std = as_positive(joint_noise_std, "joint_noise_std", 1.0, True)
+        self.velocity_noise_std = as_positive(velocity_noise_std, "velocity_noise_std", 10.0,
+                                              True)
+        self.camera = camera or CameraConfig()
+        self.rng = np.random.default_rng(seed)
+        self.limits = robot.joint_limits()
+        self._client = p.connect(p.GUI if gui else p.DIRECT)
+        self._objects: list[int] = []
+        self.t = 0.0
+        self.tau_commanded = np.zeros(robot.N_JOINTS)
+        self._state: tuple[np.ndarray, np.ndarray] | None = None
+        self._configure_engine(solver_iterations)
+        self.body = self._load_panda()
+        self.table = None
+        if table:
+            self.table = self.add_obstacle(TABLE_CENTRE, TABLE_SIZE, (0.55, 0.45, 0.35, 1.0))
+            # The base plate stands on the table; their contact would only cost time.
+            p.setCollisionFilterPair(self.body, self.table, -1, -1, 0,
+                                     physicsClientId=self._client)
+        self.reset(robot.Q_READY)
+
+    # -- set-up -------------------------------------------------------------
+    def _configure_engine(self, solver_iterations: int) -> None:
+        c = self._client
+        p.setGravity(*robot.GRAVITY, physicsClientId=c)
+        p.setTimeStep(self.dt, physicsClientId=c)
+        p.setPhysicsEngineParameter(numSolverIterations=int(solver_iterations),
+                                    solverResidualThreshold=0.0, physicsClientId=c)
+
+    def _load_panda(self) -> int:
+        c = self._client
+        body = p.loadURDF(str(robot.urdf_path()), [0, 0, 0], useFixedBase=True,
+                          flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        for link in range(-1, p.getNumJoints(body, physicsClientId=c)):
+            p.changeDynamics(body, link, linearDamping=0.0, angularDamping=0.0,
+                             jointDamping=0.0, physicsClientId=c)
+        gear = p.createConstraint(body, FINGER_JOINTS[0], body, FINGER_JOINTS[1],
+                                  p.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0],
+                                  physicsClientId=c)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=c)
+        return body
+
+    def _apply_joint_friction_motors(self) -> None:
+        """Velocity motors at 0 hold the arm with the dry level (0 disables them)."""
+        forces = self.friction.levels if self.friction.kind == "dry" else np.zeros(7)
+        p.setJointMotorControlArray(self.body, ARM_JOINTS, p.VELOCITY_CONTROL,
+                                    targetVelocities=[0.0] * 7, forces=forces.tolist(),
+                                    physicsClientId=self._client)
+
+    # -- state --------------------------------------------------------------
+    @property
+    def client(self) -> int:
+        """The PyBullet physics client id (raises once closed)."""
+        if self._client is None:
+            raise SimulationClosedError("this PandaSim is closed; create a new one")
+        return self._client
+
+    def reset(self, q: np.ndarray = robot.Q_READY, dq: np.ndarray | None = None,
+              fingers: float = robot.FINGER_OPENING_MAX) -> None:
+        """Put the arm at ``q`` with velocity ``dq`` (default 0), fingers at rest.
+
+        Parameters
+        ----------
+        q : ndarray, shape (7,)
+            Joint angles [rad], within the joint limits.
+        dq : ndarray, shape (7,), optional
+            Joint velocities [rad/s], within the velocity limits.
+        fingers : float
+            Opening of each finger [m], in [0, 0.04].
+        """
+        c = self.client
+        q = check_within(as_vector(q, "q", 7), self.limits.q_min, self.limits.q_max,
+                         "q", "rad")
+        dq = np.zeros(7) if dq is None else check_within(
+            as_vector(dq, "dq", 7), -self.limits.dq_max, self.limits.dq_max, "dq", "rad/s")
+        fingers = as_positive(fingers, "fingers", robot.FINGER_OPENING_MAX, allow_zero=True)
+        for j in ARM_JOINTS:
+            p.resetJointState(self.body, j, q[j], dq[j], physicsClientId=c)
+        for j in FINGER_JOINTS:
+            p.resetJointState(self.body, j, fingers, 0.0, physicsClientId=c)
+        self._apply_joint_friction_motors()
+        self._finger_target = fingers
+        self._finger_force = GRASP_FORCE / 2
+        self._drive_fingers()
+        self.tau_commanded = np.zeros(7)
+        self._state = None
+
+    def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.client  # raises once closed, even when the state is cached
+        if self._state is None:
+            states = p.getJointStates(self.body, ARM_JOINTS, physicsClientId=c)
+            self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
+        return self._state
+
+    @property
+    def q(self) -> np.ndarray:
+        """True joint angles [rad], shape (7,): for checking, not for control."""
+        return self._read_state()[0].copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        """True joint velocities [rad/s], shape (7,): for checking, not for control."""
+        return self._read_state()[1].copy()
+
+    @property
+    def fingers(self) -> float:
+        """Opening of each finger [m] (mean of the two)."""
+        states = p.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
+        return float(np.mean([s[0] for s in states]))
+
+    def read_joints(self) -> JointReading:
+        """Encoder readings: true state plus seeded Gaussian noise."""
+        q, dq = self._read_state()
+        return JointReading(q + self.rng.normal(0.0, self.joint_noise_std, 7),
+                            dq + self.rng.normal(0.0, self.velocity_noise_std, 7))
+
+    # -- stepping -----------------------------------------------------------
+    def step(self, tau: np.ndarray) -> None:
+        """Apply joint torques for one time step.
+
+        Parameters
+        ----------
+        tau : ndarray, shape (7,)
+            Commanded torques [N m]; clipped to the torque limits (the clipped
+            value is kept in ``tau_commanded``). Viscous friction, when on, is
+            added by the world, not counted in the command.
+        """
+        c = self.client
+        tau = np.clip(as_vector(tau, "tau", 7), -self.limits.tau_max, self.limits.tau_max)
+        self.tau_commanded = tau
+        applied = tau
+        if self.friction.kind == "viscous":
+            applied = tau - self.friction.levels * self._read_state()[1]
+        p.setJointMotorControlArray(self.body, ARM_JOINTS, p.TORQUE_CONTROL,
+                                    forces=applied.tolist(), physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+        self.t += self.dt
+        self._state = None
+
+    # -- gripper ------------------------------------------------------------
+    def _drive_fingers(self) -> None:
+        for j in FINGER_JOINTS:  # only the one-joint call takes a speed limit
+            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL,
+                                    targetPosition=self._finger_target,
+                                    force=self._finger_force, maxVelocity=FINGER_SPEED,
+                                    physicsClientId=self.client)
+
+    def open_gripper(self, width: float = 2 * robot.FINGER_OPENING_MAX) -> None:
+        """Open the hand to ``width`` [m] (0 to 0.08); the fingers move as the sim steps."""
+        width = as_positive(width, "width", 2 * robot.FINGER_OPENING_MAX, allow_zero=True)
+        self._finger_target = width / 2
+        self._finger_force = GRASP_FORCE / 2
+        self._drive_fingers()
+
+    def close_gripper(self, force: float = GRASP_FORCE) -> None:
+        """Close the hand, squeezing whatever is between the fingers with ``force`` [N]."""
+        self._finger_force = as_positive(force, "force", 140.0) / 2
+        self._finger_target = 0.0
+        self._drive_fingers()
+
+    # -- objects ------------------------------------------------------------
+    def _add_box(self, position, size, colour, mass: float) -> int:
+        c = self.client
+        half = (as_vector(size, "size", 3) / 2).tolist()
+        colour = as_vector(colour, "colour", 4)
+        if np.any((colour < 0) | (colour > 1)):
+            raise ValueError(f"colour must be RGBA in [0, 1], got {colour}")
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
+        visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=colour.tolist(),
+                                     physicsClientId=c)
+        return p.createMultiBody(mass, shape, visual, as_vector(position, "position", 3).tolist(),
+                                 physicsClientId=c)
+
+    def add_object(self, position: np.ndarray, mass: float,
+                   size: tuple[float, float, float] = (0.04, 0.04, 0.04),
+                   colour: tuple[float, float, float, float] = (0.85, 0.1, 0.1, 1.0),
+                   lateral_friction: float = 1.0) -> int:
+        """Add a free box (the object to pick) and return its PyBullet body id.
+
+        Parameters
+        ----------
+        position : ndarray, shape (3,)
+            Centre of the box in the world [m].
+        mass : float
+            Mass [kg], in (0, 10].
+        size : tuple of 3 floats
+            Edge lengths [m], each in (0, 0.5].
+        colour : tuple of 4 floats
+            RGBA in [0, 1].
+        lateral_friction : float
+            Coulomb friction coefficient of its surfaces.
+        """
+        mass = as_positive(mass, "mass", 10.0)
+        size_arr = as_vector(size, "size", 3)
+        if np.any((size_arr <= 0) | (size_arr > 0.5)):
+            raise ValueError(f"size must have edges in (0, 0.5] m, got {size_arr}")
+        body = self._add_box(position, size_arr, colour, mass)
+        # Uniform solid box; passed with the mass so Bullet keeps it (it recomputes otherwise).
+        inertia = mass / 12 * np.array([size_arr[1] ** 2 + size_arr[2] ** 2,
+                                        size_arr[0] ** 2 + size_arr[2] ** 2,
+                                        size_arr[0] ** 2 + size_arr[1] ** 2])
+        p.changeDynamics(body, -1, mass=mass, localInertiaDiagonal=inertia.tolist(),
+                         lateralFriction=as_positive(lateral_friction, "lateral_friction", 5.0),
+                         linearDamping=0.0, angularDamping=0.0, physicsClientId=self.client)
+        self._objects.append(body)
+        return body
+
+    def add_obstacle(self, position: np.ndarray, size: tuple[float, float, float],
+                     colour: tuple[float, float, float, float] = (0.5, 0.5, 0.55, 1.0)) -> int:
+        """Add a fixed box (an obstacle) and return its PyBullet body id."""
+        return self._add_box(position, size, colour, mass=0.0)
+
+    def object_pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """True pose of a body: position (3,) [m] and quaternion (4,) xyzw."""
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        return np.array(pos), np.array(quat)
+
+    def link_pose(self, link: int) -> np.ndarray:
+        """True world pose of a robot link's URDF frame, (4, 4)."""
+        state = p.getLinkState(self.body, link, computeForwardKinematics=True,
+                               physicsClientId=self.client)
+        T = np.eye(4)
+        T[:3, :3] = np.reshape(p.getMatrixFromQuaternion(state[5]), (3, 3))
+        T[:3, 3] = state[4]
+        return T
+
+    # -- camera -------------------------------------------------------------
+    def camera_pose(self) -> np.ndarray:
+        """True pose of the camera's optical frame in the world, (4, 4)."""
+        return self.link_pose(HAND_LINK) @ robot.T_HAND_CAMERA
+
+    def camera_image(self) -> CameraImage:
+        """Render the eye-in-hand camera (TinyRenderer) and add the configured noise."""
+        cam = self.camera
+        T = self.camera_pose()
+        eye, forward, down = T[:3, 3], T[:3, 2], T[:3, 1]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist(),
+                                   physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(cam.fov_vertical_deg, cam.width / cam.height,
+                                            cam.near, cam.far, physicsClientId=self.client)
+        _, _, rgba, depth_buffer, seg = p.getCameraImage(
+            cam.width, cam.height, view, proj, renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX, physicsClientId=self.client)
+        rgb = np.reshape(rgba, (cam.height, cam.width, 4))[:, :, :3].astype(float)
+        d = np.reshape(depth_buffer, (cam.height, cam.width))
+        # OpenGL depth buffer to metric depth along the optical axis.
+        depth = cam.far * cam.near / (cam.far - (cam.far - cam.near) * d)
+        seg = np.reshape(seg, (cam.height, cam.width)).astype(np.int64)
+        body_id = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
+        if cam.rgb_noise_std > 0:
+            rgb = rgb + self.rng.normal(0.0, cam.rgb_noise_std, rgb.shape)
+        if cam.depth_noise_std > 0:
+            depth = depth + self.rng.normal(0.0, cam.depth_noise_std, depth.shape)
+        return CameraImage(np.clip(np.rint(rgb), 0, 255).astype(np.uint8), depth, body_id,
+                           cam.intrinsics(), T)
+
+    # -- lifetime -----------------------------------------------------------
+    @property
+    def closed(self) -> bool:
+        return self._client is None
+
+    def close(self) -> None:
+        """Disconnect the physics client; later calls raise SimulationClosedError."""
+        if self._client is not None:
+            p.disconnect(physicsClientId=self._client)
+            self._client = None
+
+    def __enter__(self) -> PandaSim:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: pybullet may be gone already
+            pass

@@ -1,0 +1,287 @@
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pybullet as p
+import pytest
+from conftest import random_configurations
+
+from pandalab import SimulationClosedError, robot
+from pandalab.dynamics import PandaModel
+from pandalab.friction import JointFriction
+from pandalab.sim import GRASP_LINK, HAND_LINK, CameraConfig, PandaSim
+
+
+@pytest.fixture(scope="module")
+def model():
+    with PandaModel() as m:
+        yield m
+
+
+def test_defaults_match_the_design():
+    with PandaSim() as sim:
+        assert sim.dt == 1e-3
+        assert p.getConnectionInfo(sim.client)["connectionMethod"] == p.DIRECT
+        np.testing.assert_allclose(sim.q, robot.Q_READY)
+
+
+def test_no_damping_kinetic_energy_is_conserved(model):
+    """Under tau = G(q), M ddq + C dq = 0 conserves 1/2 dq^T M dq; Bullet's default
+    damping of 0.04 would lose about 20% of it in 2 s."""
+    with PandaSim(table=False) as sim:
+        sim.reset(robot.Q_READY, dq=np.array([0.5, 0.0, 0.3, 0.0, 0.4, 0.0, 0.5]))
+
+        def kinetic():
+            return 0.5 * sim.dq @ model.mass_matrix(sim.q) @ sim.dq
+
+        start = kinetic()
+        for _ in range(2000):
+            sim.step(model.gravity(sim.q))
+        # Semi-implicit Euler drifts by about 2e-3 here; damping would take 0.2.
+        assert kinetic() == pytest.approx(start, rel=1e-2)
+
+
+def test_zero_torque_falls_under_gravity_and_clock_advances():
+    with PandaSim(table=False) as sim:
+        for _ in range(100):
+            sim.step(np.zeros(7))
+        assert sim.t == pytest.approx(0.1)
+        assert np.linalg.norm(sim.q - robot.Q_READY) > 1e-3
+
+
+def test_torque_is_clipped_to_the_limits(model):
+    with PandaSim(table=False) as sim:
+        q = sim.q
+        sim.step(np.full(7, 1e3))
+        np.testing.assert_array_equal(sim.tau_commanded, robot.joint_limits().tau_max)
+        # The arm accelerated under the clipped torque, not the requested one.
+        ddq = (sim.dq) / sim.dt
+        expected = model.forward_dynamics(q, np.zeros(7), robot.joint_limits().tau_max)
+        np.testing.assert_allclose(ddq, expected, atol=1e-6)
+
+
+def test_gravity_compensation_holds_the_arm(model):
+    with PandaSim() as sim:
+        for _ in range(1000):
+            sim.step(model.gravity(sim.q))
+        assert np.max(np.abs(sim.q - robot.Q_READY)) < 1e-9
+
+
+@pytest.mark.parametrize("iterations, creep", [(50, 1e-4), (200, 1e-7)])
+def test_dry_friction_sticks_below_its_level(model, rng, iterations, creep):
+    """0.8 mu on every joint for 0.2 s: a frictionless arm would move by ~1e-2 rad; the
+    iterative solver leaves a creep that more iterations remove."""
+    mu = robot.coulomb_friction_levels()
+    with PandaSim(table=False, friction="dry", solver_iterations=iterations) as sim:
+        for q in random_configurations(rng, 5):
+            sim.reset(q)
+            push = rng.choice([-1, 1], 7) * 0.8 * mu
+            for _ in range(200):
+                sim.step(model.gravity(q) + push)
+            assert np.max(np.abs(sim.q - q)) < creep
+
+
+def test_dry_friction_slips_above_its_level_and_stops_a_moving_arm(model):
+    mu = robot.coulomb_friction_levels()
+    with PandaSim(table=False, friction="dry") as sim:
+        sim.reset(robot.Q_READY)
+        push = np.zeros(7)
+        push[0] = 3 * mu[0]
+        for _ in range(200):
+            sim.step(model.gravity(sim.q) + push)
+        assert sim.q[0] - robot.Q_READY[0] > 1e-3
+        # Coasting on gravity compensation alone, friction brings the arm to rest.
+        for _ in range(2000):
+            sim.step(model.gravity(sim.q))
+        assert np.max(np.abs(sim.dq)) < 1e-6
+
+
+def test_dry_friction_halves_the_acceleration_of_one_free_joint(model):
+    """Joint 7 alone: tau = 2 mu gives (tau - mu) / M77, half the frictionless value."""
+    levels = np.zeros(7)
+    levels[6] = 0.5
+    with PandaSim(table=False, friction=JointFriction("dry", levels)) as sim:
+        q = robot.Q_READY
+        tau = model.gravity(q)
+        tau[6] += 1.0
+        sim.step(tau)
+        frictionless = model.forward_dynamics(q, np.zeros(7), tau)
+        assert sim.dq[6] / sim.dt == pytest.approx(frictionless[6] / 2, rel=1e-6)
+
+
+def test_viscous_friction_opposes_velocity_exactly(model, rng):
+    b = np.full(7, 0.3)
+    with PandaSim(table=False, friction=JointFriction("viscous", b)) as sim:
+        q, dq, ddq = random_configurations(rng, 1)[0], rng.uniform(-1, 1, 7), np.zeros(7)
+        sim.reset(q, dq)
+        sim.step(model.inverse_dynamics(q, dq, ddq))
+        expected = -np.linalg.solve(model.mass_matrix(q), b * dq)
+        np.testing.assert_allclose((sim.dq - dq) / sim.dt, expected, atol=1e-6)
+
+
+def hold_box(sim, mass):
+    sim.reset(robot.Q_READY, fingers=0.02)
+    box = sim.add_object(sim.link_pose(GRASP_LINK)[:3, 3], mass)
+    sim.close_gripper()
+    return box
+
+
+def box_in_hand(sim, box):
+    pos, _ = sim.object_pose(box)
+    return (np.linalg.inv(sim.link_pose(HAND_LINK)) @ np.r_[pos, 1.0])[:3]
+
+
+def test_grasp_holds_3kg_while_the_arm_moves_with_under_1mm_slip():
+    with PandaSim() as sim, PandaModel(payload_mass=3.0, finger_opening=0.02) as loaded:
+        box = hold_box(sim, 3.0)
+        kp = np.array([600, 600, 600, 600, 250, 150, 50.0])
+        kd = 2 * np.sqrt(kp) * np.sqrt([1, 1, 1, 1, 0.3, 0.3, 0.1])
+        amplitude = np.array([0.4, 0.3, 0.3, 0.3, 0.4, 0.4, 0.4])  # up to 1.3 rad/s
+
+        def pd_to(q_d):
+            sim.step(loaded.gravity(sim.q) + kp * (q_d - sim.q) - kd * sim.dq)
+
+        for _ in range(300):
+            pd_to(robot.Q_READY)
+        start = box_in_hand(sim, box)
+        slip = 0.0
+        for i in range(3000):
+            pd_to(robot.Q_READY + amplitude * np.sin(np.pi * i * sim.dt))
+            slip = max(slip, np.linalg.norm(box_in_hand(sim, box) - start))
+        assert np.max(np.abs(sim.dq)) > 0.5  # it did move
+        assert slip < 1e-3
+
+
+def test_too_heavy_a_box_slips_out(model):
+    with PandaSim() as sim:
+        box = hold_box(sim, 8.0)
+        for _ in range(500):
+            sim.step(model.gravity(sim.q))
+        assert sim.object_pose(box)[0][2] < 0.1
+
+
+def test_gripper_opens_and_closes(model):
+    with PandaSim() as sim:
+        sim.reset(robot.Q_READY, fingers=0.0)
+        sim.open_gripper()
+        for _ in range(600):
+            sim.step(model.gravity(sim.q))
+        assert sim.fingers == pytest.approx(0.04, abs=1e-3)
+        sim.close_gripper()
+        for _ in range(600):
+            sim.step(model.gravity(sim.q))
+        assert sim.fingers == pytest.approx(0.0, abs=1e-3)
+
+
+def test_joint_readings_are_noisy_seeded_and_unbiased():
+    def readings(seed):
+        with PandaSim(seed=seed, joint_noise_std=0.01, velocity_noise_std=0.05) as sim:
+            return np.array([np.r_[sim.read_joints().q, sim.read_joints().dq]
+                             for _ in range(2000)]), sim.q
+
+    a, q_true = readings(7)
+    b, _ = readings(7)
+    np.testing.assert_array_equal(a, b)
+    assert np.std(a[:, :7] - q_true) == pytest.approx(0.01, rel=0.05)
+    assert np.abs(np.mean(a[:, :7] - q_true)) < 1e-3
+    c, _ = readings(8)
+    assert not np.array_equal(a, c)
+
+
+def camera_scene(model, **camera):
+    sim = PandaSim(camera=CameraConfig(**camera))
+    T_grasp = sim.link_pose(GRASP_LINK)
+    box_xy = T_grasp[:2, 3] + np.array([0.03, -0.02])
+    box = sim.add_object([*box_xy, 0.02], 0.2, colour=(0.1, 0.8, 0.1, 1))
+    for _ in range(50):  # let the box settle on the table
+        sim.step(model.gravity(sim.q))
+    return sim, box
+
+
+def test_camera_back_projects_the_box_top_to_its_true_position(model):
+    sim, box = camera_scene(model)
+    with sim:
+        img = sim.camera_image()
+        assert img.rgb.shape == (120, 160, 3) and img.rgb.dtype == np.uint8
+        mask = img.segmentation == box
+        assert mask.sum() > 20
+        v, u = np.nonzero(mask)
+        z = img.depth[v, u]
+        K = img.K
+        pts_cam = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0] * z,
+                            (v + 0.5 - K[1, 2]) / K[1, 1] * z, z, np.ones_like(z)])
+        pts = (img.T_world_camera @ pts_cam)[:3].T
+        true_pos, _ = sim.object_pose(box)
+        top = pts[np.abs(pts[:, 2] - 0.04) < 3e-3]
+        assert len(top) > 0.5 * len(pts)  # seen from above, mostly the top face
+        np.testing.assert_allclose(top[:, :2].mean(axis=0), true_pos[:2], atol=3e-3)
+        # The box is green in the picture.
+        colour = img.rgb[mask].mean(axis=0)
+        assert colour[1] > 2 * colour[0] and colour[1] > 2 * colour[2]
+
+
+def test_camera_pose_looks_along_the_hand():
+    with PandaSim() as sim:
+        T = sim.camera_pose()
+        np.testing.assert_allclose(T[:3, 2], sim.link_pose(HAND_LINK)[:3, 2], atol=1e-7)
+        assert T[2, 2] < -0.99  # the ready pose looks straight down
+
+
+def test_camera_noise_is_seeded():
+    def depth(seed):
+        with PandaSim(seed=seed, camera=CameraConfig(depth_noise_std=0.002)) as sim:
+            return sim.camera_image().depth
+
+    with PandaSim() as sim:
+        clean = sim.camera_image().depth
+    noisy = depth(3)
+    np.testing.assert_array_equal(noisy, depth(3))
+    assert np.std(noisy - clean) == pytest.approx(0.002, rel=0.1)
+
+
+def test_closed_sim_refuses_calls():
+    sim = PandaSim()
+    sim.close()
+    assert sim.closed
+    for call in (lambda: sim.q, lambda: sim.step(np.zeros(7)), sim.camera_image,
+                 lambda: sim.reset(robot.Q_READY)):
+        with pytest.raises(SimulationClosedError, match="closed"):
+            call()
+    sim.close()  # closing twice is harmless
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda s: s.step(np.zeros(6)), r"tau must have shape \(7,\), got \(6,\)"),
+    (lambda s: s.step(np.r_[np.zeros(6), np.inf]), r"tau\[6\] = inf is not finite"),
+    (lambda s: s.reset(np.r_[robot.Q_READY[:3], 0.5, robot.Q_READY[4:]]),
+     r"q\[3\] = 0.5000 rad is outside \[-3.0718, -0.0698\]"),
+    (lambda s: s.reset(robot.Q_READY, dq=np.full(7, 5.0)), r"dq\[0\] = 5.0000 rad/s"),
+    (lambda s: s.add_object([0.5, 0, 0.02], mass=-1.0), r"mass = -1.0 is outside"),
+    (lambda s: s.add_object([0.5, 0, 0.02], mass=1.0, size=(0.04, 0.04, 0)), r"size"),
+    (lambda s: s.add_object([0.5, 0, 0.02], mass=1.0, colour=(2, 0, 0, 1)), r"colour"),
+    (lambda s: s.open_gripper(0.2), r"width = 0.2 is outside"),
+])
+def test_bad_input_is_rejected(call, match):
+    with PandaSim() as sim:
+        with pytest.raises(ValueError, match=match):
+            call(sim)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"dt": 0.0}, "dt = 0.0"),
+    ({"friction": "sticky"}, "friction must be one of"),
+    ({"joint_noise_std": -1.0}, "joint_noise_std"),
+])
+def test_bad_options_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PandaSim(**kwargs)
+
+
+def test_sims_do_not_leak_physics_clients():
+    code = ("import pybullet as p\nfrom pandalab.sim import PandaSim\n"
+            "for _ in range(20):\n    with PandaSim() as s: pass\n"
+            "c = p.connect(p.DIRECT); print(c)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert out.stdout.strip().splitlines()[-1] == "0"
