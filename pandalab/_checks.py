@@ -6,7 +6,14 @@ import numpy as np
 
 
 def as_vector(x, name: str, n: int) -> np.ndarray:
-    """Return ``x`` as a finite float64 array of shape ``(n,)`` or raise ValueError."""
+    """Return ``x`` as a finite float64 array of shape ``(n,)`` or raise ValueError.
+
+    A valid float64 array is returned as it is, not copied: callers must not write to it.
+    """
+    # Fast path: control loops call this thousands of times per simulated second.
+    if (isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64
+            and np.isfinite(x).all()):
+        return x
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {arr.shape}")
@@ -19,6 +26,8 @@ def as_vector(x, name: str, n: int) -> np.ndarray:
 def check_within(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str,
                  unit: str, tol: float = 0.0) -> np.ndarray:
     """Raise ValueError naming the first element of ``x`` outside ``[lower, upper]``."""
+    if (x >= lower - tol).all() and (x <= upper + tol).all():
+        return x
     outside = (x < lower - tol) | (x > upper + tol)
     if np.any(outside):
         i = int(np.flatnonzero(outside)[0])
@@ -35,3 +44,9 @@ def as_positive(x, name: str, upper: float = np.inf, allow_zero: bool = False) -
         left = "[0" if allow_zero else "(0"
         raise ValueError(f"{name} = {value} is outside {left}, {upper}]")
     return value
+
+
+def as_joint_vector(x, name: str, lower: np.ndarray, upper: np.ndarray, unit: str,
+                    tol: float = 0.0) -> np.ndarray:
+    """:func:`as_vector` then :func:`check_within`: a finite (n,) vector inside the bounds."""
+    return check_within(as_vector(x, name, len(lower)), lower, upper, name, unit, tol)

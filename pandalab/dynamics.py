@@ -35,7 +35,7 @@ import numpy as np
 import pybullet as p
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_vector, check_within
+from pandalab._checks import as_joint_vector, as_positive, as_vector
 from pandalab.errors import SimulationClosedError
 
 N = robot.N_JOINTS
@@ -85,9 +85,8 @@ class PandaModel:
     def _q(self, q) -> np.ndarray:
         if self._client is None:
             raise SimulationClosedError("this PandaModel is closed; create a new one")
-        q = as_vector(q, "q", N)
-        return check_within(q, self.limits.q_min, self.limits.q_max, "q", "rad",
-                            tol=Q_TOLERANCE)
+        return as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad",
+                               tol=Q_TOLERANCE)
 
     def _full(self, x: np.ndarray, finger: float = 0.0) -> list[float]:
         """A 9-joint list for PyBullet (lists only: numpy arrays can segfault it)."""

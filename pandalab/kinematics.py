@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_vector, check_within
+from pandalab._checks import as_joint_vector, as_vector
 
 # --------------------------------------------------------------------------- #
 # Modified DH table of the Panda, Franka Control Interface documentation,
@@ -72,7 +72,6 @@ _CA, _SA = np.cos(_ALPHA), np.sin(_ALPHA)
 _N_ROWS = len(MDH_TABLE)
 _HAND = LINK_FRAMES.index("hand")
 _LIMITS = robot.joint_limits()
-_Q_LO, _Q_HI = _LIMITS.q_min - 1e-9, _LIMITS.q_max + 1e-9
 
 
 def mdh_transform(a: float, alpha: float, d: float, theta: float) -> np.ndarray:
@@ -145,14 +144,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _check_q(q) -> np.ndarray:
     """Validate a joint vector once, at the public boundary."""
-    # Fast path for the common case (IK and control loops call this thousands of
-    # times); NaN fails both comparisons, so bad input always takes the slow path,
-    # which builds the error message.
-    if (isinstance(q, np.ndarray) and q.shape == (robot.N_JOINTS,) and q.dtype == float
-            and np.all((q >= _Q_LO) & (q <= _Q_HI))):
-        return q
-    q = as_vector(q, "q", robot.N_JOINTS)
-    return check_within(q, _LIMITS.q_min, _LIMITS.q_max, "q", "rad", tol=1e-9)
+    return as_joint_vector(q, "q", _LIMITS.q_min, _LIMITS.q_max, "rad", tol=1e-9)
 
 
 def _frame_index(frame: str) -> int:

@@ -30,7 +30,7 @@ import numpy as np
 import pybullet as p
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_vector, check_within
+from pandalab._checks import as_joint_vector, as_positive, as_vector
 from pandalab.errors import SimulationClosedError
 from pandalab.friction import JointFriction
 
@@ -223,10 +223,9 @@ class PandaSim:
             Opening of each finger [m], in [0, 0.04].
         """
         c = self.client
-        q = check_within(as_vector(q, "q", 7), self.limits.q_min, self.limits.q_max,
-                         "q", "rad")
-        dq = np.zeros(7) if dq is None else check_within(
-            as_vector(dq, "dq", 7), -self.limits.dq_max, self.limits.dq_max, "dq", "rad/s")
+        q = as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad")
+        dq = np.zeros(7) if dq is None else as_joint_vector(
+            dq, "dq", -self.limits.dq_max, self.limits.dq_max, "rad/s")
         fingers = as_positive(fingers, "fingers", robot.FINGER_OPENING_MAX, allow_zero=True)
         for j in ARM_JOINTS:
             p.resetJointState(self.body, j, q[j], dq[j], physicsClientId=c)
