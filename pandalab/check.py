@@ -66,10 +66,13 @@ def compare(answer, expected, name: str, rtol: float = 1e-6, atol: float = 1e-9)
     Not yet: x should have shape (2,), got (1,)
     """
     expected = np.asarray(expected, dtype=float)
+    if answer is None:
+        return CheckResult(False, f"no answer yet: replace None with your {name}")
     try:
         arr = np.asarray(answer, dtype=float)
     except (TypeError, ValueError):
-        return CheckResult(False, f"{name} should be a number or array, got {type(answer).__name__}")
+        kind = type(answer).__name__
+        return CheckResult(False, f"{name} should be a number or array, got {kind}")
     if arr.shape != expected.shape:
         return CheckResult(False, f"{name} should have shape {expected.shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -105,6 +108,8 @@ def heaviest_gravity_joint(answer) -> CheckResult:
         return CheckResult(True, f"joint {expected} holds {abs(G[expected - 1]):.1f} N m")
     if answer == expected - 1:
         return CheckResult(False, "joints are numbered from 1 here; your answer looks 0-based")
+    if answer is None:
+        return CheckResult(False, "no answer yet: replace None with a joint number")
     if not isinstance(answer, int | np.integer) or not 1 <= answer <= 7:
         return CheckResult(False, f"answer with a joint number from 1 to 7, got {answer!r}")
     return CheckResult(False, f"joint {answer} holds {abs(G[answer - 1]):.1f} N m; "

@@ -35,6 +35,7 @@ def test_payload_gravity_names_a_sign_error(model):
 
 
 def test_compare_reports_shape_nan_and_the_worst_element():
+    assert "no answer yet" in check.compare(None, np.zeros(3), "x").message
     assert "shape (3,)" in check.compare(np.zeros(2), np.zeros(3), "x").message
     assert "NaN" in check.compare([np.nan], [1.0], "x").message
     msg = check.compare([1.0, 5.0], [1.0, 2.0], "x").message
