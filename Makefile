@@ -1,0 +1,174 @@
+# pandalab: build the book, run the tests, open the notebooks.
+#
+#   make book    execute the notebooks (jupyter-cache) and write book/_build/html
+#   make test    lint, unit tests + doctests, every notebook via nbmake, and a
+#                warnings-as-errors build of the book from those executed notebooks
+#   make lab     JupyterLab on the book's notebooks
+#   make serve   serve book/_build/html on http://127.0.0.1:8000 (PORT=...)
+#   make venv    only create/update .venv (the others do it when needed)
+#   make lock    regenerate requirements.txt from the virtual environment
+#   make clean   remove build outputs (keeps .venv and the npm download in .cache)
+#   make distclean  also remove .venv and .cache
+#
+# Works from a fresh clone with python3.11, make and npm: the first target that
+# needs it creates .venv from requirements.txt (the lock).
+
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+MAKEFLAGS += --no-builtin-rules
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+PORT ?= 8000
+# pip warns once per package about find-links/index folders that lack it: noise.
+PIP_NOISE := ^WARNING: Location 'file://.*' is ignored
+JOBS ?= 2
+
+# book/_config.yml says `execute_notebooks: cache`; `make book EXECUTE=force`
+# re-executes every notebook (e.g. after a change in pandalab/ that the cache,
+# which is keyed on the notebooks' code cells only, cannot see).
+EXECUTE ?= cache
+
+BOOK := book
+BUILD := $(BOOK)/_build
+# make test executes copies of the notebooks here (nbmake --overwrite), then
+# builds the HTML from them with execution off: each notebook runs once.
+# (Not under book/_build: nbmake skips every path that contains "_build".)
+TEST_SRC := .cache/book-test
+TEST_HTML := $(TEST_SRC)/_build/html
+
+# MathJax 3 from the npm registry, served from the book itself (no CDN).
+MATHJAX_VERSION := 3.2.2
+MATHJAX_TGZ := .cache/npm/mathjax-$(MATHJAX_VERSION).tgz
+MATHJAX_DIR := $(BOOK)/_extra/mathjax
+MATHJAX := $(MATHJAX_DIR)/tex-chtml.js
+
+NOTEBOOKS = $(shell find $(BOOK) -name '*.ipynb' -not -path '$(BUILD)/*' -not -path '*/.ipynb_checkpoints/*' | sort)
+
+.PHONY: help venv .venv book test lint unit notebooks book-test lab serve lock clean distclean
+
+help:
+	@sed -n '3,12p' Makefile | sed 's/^# \{0,1\}//'
+
+# ---------------------------------------------------------------- environment
+venv .venv: $(STAMP)
+
+$(STAMP): requirements.txt pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
+	  echo "error: $(PYTHON) is not Python 3.11 (the lock in requirements.txt is for 3.11);" \
+	       "run e.g. 'make PYTHON=python3.11 ...'" >&2; exit 1; }
+	@test -x $(BIN)/python || { echo "creating $(VENV)"; $(PYTHON) -m venv $(VENV); }
+	$(BIN)/python -m pip install --quiet -r requirements.txt 2>&1 | { grep -v "$(PIP_NOISE)" || true; }
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | { grep -v "$(PIP_NOISE)" || true; }
+	@touch $@
+
+# --------------------------------------------------------------------- MathJax
+$(MATHJAX_TGZ):
+	@command -v npm >/dev/null 2>&1 || { \
+	  echo "error: npm not found. It is needed once, to fetch mathjax@$(MATHJAX_VERSION)" \
+	       "so that the built book renders math without internet" \
+	       "(Debian/Ubuntu: apt-get install npm; conda: conda install nodejs)." >&2; exit 1; }
+	@mkdir -p $(@D)
+	cd $(@D) && npm pack --silent mathjax@$(MATHJAX_VERSION) >/dev/null
+	@test -s $@ || { echo "error: npm pack did not produce $@" >&2; exit 1; }
+
+$(MATHJAX): $(MATHJAX_TGZ)
+	@rm -rf $(MATHJAX_DIR) $(MATHJAX_DIR).tmp
+	@mkdir -p $(MATHJAX_DIR).tmp
+	tar -xzf $< -C $(MATHJAX_DIR).tmp package/es5
+	@mv $(MATHJAX_DIR).tmp/package/es5 $(MATHJAX_DIR)
+	@rm -rf $(MATHJAX_DIR).tmp
+	@touch $@
+
+# ------------------------------------------------------------------------ book
+book: $(STAMP) $(MATHJAX)
+	@mkdir -p $(BOOK)/_extra/replays
+ifeq ($(EXECUTE),cache)
+	$(BIN)/jupyter-book build $(BOOK)
+else
+	@mkdir -p $(BUILD)
+	$(BIN)/python -c 'import sys, yaml; c = yaml.safe_load(open(sys.argv[1])); \
+	  c["execute"]["execute_notebooks"] = sys.argv[2]; \
+	  yaml.safe_dump(c, open(sys.argv[3], "w"), sort_keys=False)' \
+	  $(BOOK)/_config.yml $(EXECUTE) $(BUILD)/_config.$(EXECUTE).yml
+	$(BIN)/jupyter-book build $(BOOK) --config $(BUILD)/_config.$(EXECUTE).yml
+endif
+	@echo "book: open $(BUILD)/html/index.html, or run 'make serve'"
+
+# ------------------------------------------------------------------------ test
+test: lint unit notebooks book-test
+	@echo "make test: all checks passed"
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	@if [ -n "$(NOTEBOOKS)" ]; then \
+	  $(BIN)/nbstripout --verify --keep-id $(NOTEBOOKS) || { \
+	    echo "error: notebooks must be stored without outputs: run" \
+	         "'$(BIN)/nbstripout --keep-id <notebook>'" >&2; exit 1; }; \
+	fi
+
+unit: $(STAMP)
+	$(BIN)/pytest -n $(JOBS)
+
+# Executes copies of the notebooks, so the sources stay without outputs; the
+# copies keep the book's layout, so relative paths (../_extra/replays) work.
+notebooks: $(STAMP) $(MATHJAX)
+	@rm -rf $(TEST_SRC)
+	@mkdir -p $(TEST_SRC)
+	tar -C $(BOOK) --exclude=./_build --exclude='./_extra/replays/*' --exclude='.ipynb_checkpoints' -cf - . | tar -C $(TEST_SRC) -xf -
+	@mkdir -p $(TEST_SRC)/_extra/replays
+	$(BIN)/pytest --nbmake --overwrite --nbmake-timeout=600 -n $(JOBS) -p no:cacheprovider $(TEST_SRC)
+
+# Builds the HTML from the notebooks that `notebooks` executed, with execution
+# off, failing on any warning (a notebook error already failed `notebooks`).
+book-test: notebooks
+	$(BIN)/python -c 'import sys, yaml; p = sys.argv[1]; c = yaml.safe_load(open(p)); \
+	  c["execute"]["execute_notebooks"] = "off"; yaml.safe_dump(c, open(p, "w"), sort_keys=False)' \
+	  $(TEST_SRC)/_config.yml
+	$(BIN)/jupyter-book build $(TEST_SRC) -W --keep-going
+	@if grep -rlE '<script[^>]*src="https?://[^"]*mathjax' $(TEST_HTML) --include='*.html'; then \
+	  echo "error: a page loads MathJax from the internet" >&2; exit 1; fi
+	@grep -q 'mathjax/tex-chtml.js' $(TEST_HTML)/intro.html || { \
+	  echo "error: intro.html does not load the local MathJax" >&2; exit 1; }
+	@test -f $(TEST_HTML)/mathjax/tex-chtml.js
+	@echo "book-test: $(TEST_HTML)/index.html"
+
+# ----------------------------------------------------------------- utilities
+# Jupyter refuses to run as root unless told; containers often are root.
+LAB_FLAGS ?= $(if $(filter 0,$(shell id -u)),--allow-root)
+lab: $(STAMP)
+	$(BIN)/jupyter lab $(LAB_FLAGS) $(BOOK)
+
+serve:
+	@test -f $(BUILD)/html/index.html || { echo "error: no book yet: run 'make book'" >&2; exit 1; }
+	@echo "serving $(BUILD)/html on http://127.0.0.1:$(PORT) (Ctrl-C stops)"
+	$(PYTHON) -m http.server --bind 127.0.0.1 --directory $(BUILD)/html $(PORT)
+
+# Regenerates the lock from what is installed in .venv (install or upgrade a
+# package there first). torch's local version label (+cpu) is dropped: the pin
+# torch==2.13.0 matches the CPU wheel where one is on the index or find-links.
+lock:
+	@test -x $(BIN)/python || { echo "error: no $(VENV): run 'make venv' first" >&2; exit 1; }
+	@{ \
+	  echo "# pandalab lock: every package of the development environment, pinned."; \
+	  echo "# Generated by 'make lock' from '$(BIN)/pip freeze --all --exclude-editable'"; \
+	  echo "# (without pip and pandalab; torch's local label +cpu dropped). Python 3.11."; \
+	  echo "# Direct dependencies and their ranges live in pyproject.toml; environment.yml"; \
+	  echo "# repeats them at these versions (tests/test_packaging.py checks all three)."; \
+	  $(BIN)/python -m pip freeze --all --exclude-editable \
+	    | grep -viE '^(pip|pandalab)==' \
+	    | sed -E 's/^(torch==[^+]+)\+cpu$$/\1/'; \
+	} > requirements.txt.tmp
+	@mv requirements.txt.tmp requirements.txt
+	@echo "wrote requirements.txt ($$(grep -c '==' requirements.txt) pins)"
+
+clean:
+	rm -rf $(BUILD) $(TEST_SRC) $(MATHJAX_DIR) .pytest_cache .ruff_cache
+	find $(BOOK)/_extra/replays -mindepth 1 -not -name .gitkeep -delete 2>/dev/null || true
+	find . -name __pycache__ -type d -not -path './$(VENV)/*' -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf .venv .cache  # never $(VENV): it may point at a conda environment

@@ -1,0 +1,23 @@
+# Table of contents (sphinx-external-toc, jb-book format).
+# tests/test_book.py checks that every file listed here exists and that every
+# page under book/ is listed.
+format: jb-book
+root: intro
+parts:
+  - caption: Modeling
+    chapters:
+      - file: modeling/index
+      - file: modeling/panda-in-pybullet
+  - caption: Perception & Planning
+    chapters:
+      - file: perception-planning/index
+  - caption: Control
+    chapters:
+      - file: control/index
+  - caption: Integration
+    chapters:
+      - file: integration/index
+  - caption: Appendix
+    chapters:
+      - file: appendix/api
+      - file: appendix/bibliography

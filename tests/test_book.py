@@ -1,0 +1,170 @@
+"""Static checks of the book's sources (the build itself runs in `make test`).
+
+Cheap enough for every pytest run: the table of contents matches the files,
+notebooks are stored without outputs and open with a title, execution errors
+are fatal, math is served locally, and citations and API pages resolve.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+BOOK = Path(__file__).resolve().parents[1] / "book"
+SKIP_DIRS = {"_build", "_extra", ".ipynb_checkpoints"}
+SOURCE_SUFFIXES = (".md", ".ipynb")
+
+
+def _sources() -> list[Path]:
+    return sorted(
+        p
+        for p in BOOK.rglob("*")
+        if p.suffix in SOURCE_SUFFIXES
+        and p.is_file()
+        and not SKIP_DIRS.intersection(p.relative_to(BOOK).parts)
+    )
+
+
+def _notebooks() -> list[Path]:
+    return [p for p in _sources() if p.suffix == ".ipynb"]
+
+
+def _config() -> dict:
+    return yaml.safe_load((BOOK / "_config.yml").read_text())
+
+
+def _toc_entries() -> list[str]:
+    toc = yaml.safe_load((BOOK / "_toc.yml").read_text())
+    assert toc["format"] == "jb-book"
+    entries = [toc["root"]]
+
+    def walk(items):
+        for item in items or []:
+            if "file" in item:
+                entries.append(item["file"])
+            walk(item.get("sections"))
+            walk(item.get("chapters"))
+
+    for part in toc.get("parts", []):
+        walk(part.get("chapters"))
+    walk(toc.get("chapters"))
+    return entries
+
+
+def _resolve(entry: str) -> Path | None:
+    path = BOOK / entry
+    if path.suffix in SOURCE_SUFFIXES:
+        return path if path.is_file() else None
+    found = [path.with_suffix(s) for s in SOURCE_SUFFIXES if path.with_suffix(s).is_file()]
+    return found[0] if len(found) == 1 else None
+
+
+def test_toc_lists_only_files_that_exist():
+    missing = [e for e in _toc_entries() if _resolve(e) is None]
+    assert not missing, f"_toc.yml entries without exactly one .md/.ipynb file: {missing}"
+
+
+def test_every_page_is_in_the_toc():
+    # A page outside the toc is a warning, hence an error in the -W build.
+    listed = {_resolve(e) for e in _toc_entries()}
+    orphans = [p.relative_to(BOOK).as_posix() for p in _sources() if p not in listed]
+    assert not orphans, f"pages under book/ missing from _toc.yml: {orphans}"
+
+
+def test_toc_has_the_course_parts():
+    toc = yaml.safe_load((BOOK / "_toc.yml").read_text())
+    captions = [p["caption"] for p in toc["parts"]]
+    assert captions == ["Modeling", "Perception & Planning", "Control", "Integration", "Appendix"]
+
+
+def test_there_are_notebooks():
+    assert _notebooks(), "no notebook under book/"
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_notebook_is_stored_without_outputs(path):
+    nb = json.loads(path.read_text())
+    dirty = [
+        i
+        for i, cell in enumerate(nb["cells"])
+        if cell["cell_type"] == "code" and (cell.get("outputs") or cell.get("execution_count"))
+    ]
+    assert not dirty, (
+        f"cells {dirty} have outputs or execution counts: run 'nbstripout {path.name}'"
+    )
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_notebook_opens_with_a_title(path):
+    nb = json.loads(path.read_text())
+    assert nb["cells"], "empty notebook"
+    first = nb["cells"][0]
+    source = "".join(first["source"]) if isinstance(first["source"], list) else first["source"]
+    assert first["cell_type"] == "markdown", "the first cell must be markdown"
+    assert source.startswith("# "), "the first cell must start with a '# ' title"
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_notebook_runs_on_the_python3_kernel(path):
+    nb = json.loads(path.read_text())
+    assert nb["metadata"].get("kernelspec", {}).get("name") == "python3"
+
+
+def test_execution_errors_are_fatal():
+    config = _config()
+    execute = config["execute"]
+    assert execute["execute_notebooks"] in ("cache", "force")
+    assert execute["allow_errors"] is False
+    assert execute["timeout"] >= 600
+    assert config["sphinx"]["config"]["nb_execution_raise_on_error"] is True
+
+
+def test_mathjax_is_served_from_the_site():
+    sphinx = _config()["sphinx"]["config"]
+    assert "_extra" in sphinx["html_extra_path"]
+    path = sphinx["mathjax_path"]
+    assert "://" not in path and not path.startswith("//"), "MathJax must not come from a CDN"
+    # Sphinx joins a relative mathjax_path to _static/.
+    assert path == "../mathjax/tex-chtml.js"
+
+
+def test_extensions_for_the_api_pages():
+    extensions = _config()["sphinx"]["extra_extensions"]
+    for ext in ("sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.viewcode"):
+        assert ext in extensions
+
+
+def _markdown_text() -> str:
+    parts = []
+    for p in _sources():
+        if p.suffix == ".md":
+            parts.append(p.read_text())
+        else:
+            for cell in json.loads(p.read_text())["cells"]:
+                if cell["cell_type"] == "markdown":
+                    src = cell["source"]
+                    parts.append("".join(src) if isinstance(src, list) else src)
+    return "\n".join(parts)
+
+
+def test_every_citation_is_in_references_bib():
+    bib = (BOOK / "references.bib").read_text()
+    keys = set(re.findall(r"^@\w+\{([^,\s]+),", bib, re.M))
+    cited = set()
+    for group in re.findall(r"\{cite(?::\w+)?\}`([^`]+)`", _markdown_text()):
+        cited.update(k.strip() for k in group.split(","))
+    assert cited, "no citation found"
+    assert not cited - keys, f"cited but not in references.bib: {sorted(cited - keys)}"
+
+
+def test_api_page_documents_only_modules_that_exist():
+    text = (BOOK / "appendix" / "api.md").read_text()
+    modules = re.findall(r"automodule::\s+([\w.]+)", text)
+    assert modules
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    assert not missing, f"api.md documents modules that do not exist: {missing}"
