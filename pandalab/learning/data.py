@@ -27,6 +27,10 @@ def _check_rows(name: str, arr: np.ndarray, tail: tuple[int, ...], rows: int | N
     return arr.shape[0]
 
 
+def _pick(arr: np.ndarray | None, index: np.ndarray) -> np.ndarray | None:
+    return None if arr is None else np.asarray(arr)[index]
+
+
 @dataclass(frozen=True)
 class GravityDataset:
     """Rest configurations and the torques that held them.
@@ -62,9 +66,8 @@ class GravityDataset:
 
     def subset(self, index: np.ndarray) -> GravityDataset:
         """The samples at ``index`` (an integer or boolean array)."""
-        pick = (lambda a: None if a is None else np.asarray(a)[index])
-        return GravityDataset(self.q[index], self.tau[index], pick(self.band),
-                              pick(self.G_true))
+        return GravityDataset(self.q[index], self.tau[index], _pick(self.band, index),
+                              _pick(self.G_true, index))
 
 
 @dataclass(frozen=True)
@@ -96,5 +99,4 @@ class MassDataset:
 
     def subset(self, index: np.ndarray) -> MassDataset:
         """The samples at ``index`` (an integer or boolean array)."""
-        return MassDataset(self.q[index], self.M[index],
-                           None if self.M_true is None else self.M_true[index])
+        return MassDataset(self.q[index], self.M[index], _pick(self.M_true, index))
