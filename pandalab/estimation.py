@@ -1,0 +1,198 @@
+r"""Kalman filters (filterpy) for the joints and for the object's position.
+
+:class:`JointFilter` estimates the arm's state :math:`x = [q, \dot q] \in \mathbb{R}^{14}`
+from noisy encoder readings. Its prediction integrates an acceleration over one
+step,
+
+.. math:: x_{k+1} = F x_k + B \ddot q_k, \qquad
+          F = \begin{bmatrix} I & \Delta t I \\ 0 & I \end{bmatrix}, \quad
+          B = \begin{bmatrix} \Delta t^2 I \\ \Delta t I \end{bmatrix},
+
+where :math:`\ddot q_k` is what the robot's model predicts from the commanded
+torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` (or zero: the
+constant-velocity model). :math:`B` follows the simulator's semi-implicit Euler
+step, :math:`\dot q_{k+1} = \dot q_k + \Delta t \ddot q_k`,
+:math:`q_{k+1} = q_k + \Delta t \dot q_{k+1}`; the exact integral of a constant
+acceleration would put :math:`\tfrac12 \Delta t^2` in it, an error of
+:math:`\tfrac12 \Delta t^2 \ddot q` per step that the light wrist joints, whose
+accelerations reach tens of rad/s^2, turn into most of their estimation error.
+
+The process noise is white acceleration noise,
+:math:`Q = B B^\top \sigma_a^2`: the model's error as an acceleration. With the
+model, :math:`\sigma_a` only has to cover what the model misses (friction, a
+payload); without it, it must cover every acceleration the arm makes, so the
+filter trusts its prediction less and the readings more.
+
+:class:`LandmarkFilter` is an extended Kalman filter on the object's world
+position :math:`p`, a static landmark, observed through the camera as
+:math:`z = h(p) = (u, v, \text{depth})` (:func:`pandalab.perception.project`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+
+from pandalab import robot
+from pandalab._checks import as_positive, as_vector
+from pandalab.perception import Detection, project, project_jacobian
+
+N = robot.N_JOINTS
+
+
+class JointFilter:
+    r"""Kalman filter of the joint positions and velocities.
+
+    Parameters
+    ----------
+    dt : float
+        Filter period [s], the control period.
+    sigma_q : float
+        Standard deviation of the position readings [rad] (R = sigma_q^2 I).
+    model : object with ``forward_dynamics(q, dq, tau)``, optional
+        The robot's model (:class:`~pandalab.dynamics.PandaModel` or a learned
+        one); None gives the constant-velocity filter.
+    sigma_acc : float
+        Process noise as an acceleration [rad/s^2]. Defaults: 0.5 with a model
+        (what it misses), 20 without (the arm's own accelerations).
+    sigma_dq : float, optional
+        Standard deviation of velocity readings [rad/s]; when given, updates use
+        them too.
+    q0, dq0 : ndarray, shape (7,), optional
+        Initial estimate (default: the ready pose at rest), with standard
+        deviations ``sigma_q`` and 0.1 rad/s.
+
+    Examples
+    --------
+    >>> f = JointFilter(1e-3, sigma_q=1e-3)
+    >>> f.predict(np.zeros(7))
+    >>> f.update(robot.Q_READY + 1e-3)
+    >>> f.q.shape, f.dq.shape
+    ((7,), (7,))
+    """
+
+    def __init__(self, dt: float, sigma_q: float, *, model=None,
+                 sigma_acc: float | None = None, sigma_dq: float | None = None,
+                 q0: np.ndarray | None = None, dq0: np.ndarray | None = None):
+        self.dt = as_positive(dt, "dt", 1.0)
+        self.sigma_q = as_positive(sigma_q, "sigma_q", 1.0)
+        self.model = model
+        default_acc = 0.5 if model is not None else 20.0
+        self.sigma_acc = as_positive(default_acc if sigma_acc is None else sigma_acc,
+                                     "sigma_acc", 1e4)
+        self.sigma_dq = None if sigma_dq is None else as_positive(sigma_dq, "sigma_dq", 10.0)
+        self.limits = robot.joint_limits()
+        q0 = robot.Q_READY if q0 is None else as_vector(q0, "q0", N)
+        dq0 = np.zeros(N) if dq0 is None else as_vector(dq0, "dq0", N)
+        self.kf = self._build(q0, dq0)
+
+    def _build(self, q0: np.ndarray, dq0: np.ndarray) -> KalmanFilter:
+        dt, eye, zero = self.dt, np.eye(N), np.zeros((N, N))
+        kf = KalmanFilter(dim_x=2 * N, dim_z=N if self.sigma_dq is None else 2 * N, dim_u=N)
+        kf.x = np.r_[q0, dq0].reshape(-1, 1)
+        kf.F = np.block([[eye, dt * eye], [zero, eye]])
+        kf.B = np.vstack([dt**2 * eye, dt * eye])
+        kf.Q = kf.B @ kf.B.T * self.sigma_acc**2
+        kf.P = np.diag(np.r_[np.full(N, self.sigma_q**2), np.full(N, 0.1**2)])
+        if self.sigma_dq is None:
+            kf.H = np.hstack([eye, zero])
+            kf.R = eye * self.sigma_q**2
+        else:
+            kf.H = np.eye(2 * N)
+            kf.R = np.diag(np.r_[np.full(N, self.sigma_q**2), np.full(N, self.sigma_dq**2)])
+        return kf
+
+    @property
+    def q(self) -> np.ndarray:
+        """Estimated joint angles [rad], shape (7,)."""
+        return self.kf.x[:N, 0].copy()
+
+    @property
+    def dq(self) -> np.ndarray:
+        """Estimated joint velocities [rad/s], shape (7,)."""
+        return self.kf.x[N:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance of the estimate ``[q, dq]``, shape (14, 14)."""
+        return self.kf.P.copy()
+
+    def predicted_acceleration(self, tau: np.ndarray) -> np.ndarray:
+        """The model's :math:`\\ddot q` at the current estimate (zero without a model)."""
+        if self.model is None:
+            return np.zeros(N)
+        # The estimate may overshoot a limit by noise; the model is queried inside them.
+        q = np.clip(self.q, self.limits.q_min, self.limits.q_max)
+        return self.model.forward_dynamics(q, self.dq, tau)
+
+    def predict(self, tau: np.ndarray) -> None:
+        """Propagate one period under the commanded torque ``tau`` [N m], shape (7,)."""
+        tau = as_vector(tau, "tau", N)
+        # x = F x + B u;  P = F P F' + Q
+        self.kf.predict(u=self.predicted_acceleration(tau).reshape(-1, 1))
+
+    def update(self, q_measured: np.ndarray, dq_measured: np.ndarray | None = None) -> None:
+        """Correct with one reading of the encoders (and of the velocities, if configured)."""
+        z = as_vector(q_measured, "q_measured", N)
+        if self.sigma_dq is not None:
+            if dq_measured is None:
+                raise ValueError("dq_measured is required: the filter was built with sigma_dq")
+            z = np.r_[z, as_vector(dq_measured, "dq_measured", N)]
+        # y = z - H x;  K = P H' (H P H' + R)^-1;  x = x + K y
+        self.kf.update(z.reshape(-1, 1))
+
+
+class LandmarkFilter:
+    r"""EKF of a static object's world position from camera detections.
+
+    Parameters
+    ----------
+    p0 : ndarray, shape (3,)
+        Prior position [m] (e.g. the first detection back-projected).
+    sigma_p0 : float
+        Prior standard deviation of each coordinate [m].
+    sigma_pixel : float
+        Standard deviation of the detected centroid [px].
+    sigma_depth : float
+        Standard deviation of the detected depth [m].
+    """
+
+    def __init__(self, p0: np.ndarray, sigma_p0: float = 0.05, *, sigma_pixel: float = 1.0,
+                 sigma_depth: float = 0.01):
+        self.ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
+        self.ekf.x = as_vector(p0, "p0", 3).reshape(-1, 1).copy()
+        self.ekf.P = np.eye(3) * as_positive(sigma_p0, "sigma_p0", 10.0) ** 2
+        self.ekf.Q = np.zeros((3, 3))  # the object does not move while it is looked for
+        self.ekf.R = np.diag([as_positive(sigma_pixel, "sigma_pixel", 100.0) ** 2] * 2
+                             + [as_positive(sigma_depth, "sigma_depth", 1.0) ** 2])
+        self.n_updates = 0
+
+    @property
+    def p(self) -> np.ndarray:
+        """Estimated position [m], shape (3,)."""
+        return self.ekf.x[:, 0].copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        """Covariance of the estimate [m^2], shape (3, 3)."""
+        return self.ekf.P.copy()
+
+    def update(self, detection: Detection | None, K: np.ndarray,
+               T_world_camera: np.ndarray) -> bool:
+        """Fuse one detection seen from the camera pose ``T_world_camera``.
+
+        Returns False (and changes nothing) for ``None``: no detection is not a
+        measurement.
+        """
+        if detection is None:
+            return False
+        def h(x):
+            return project(x[:, 0], K, T_world_camera).reshape(-1, 1)
+
+        def H(x):
+            return project_jacobian(x[:, 0], K, T_world_camera)
+
+        # Linearise h at the prior: K = P H' (H P H' + R)^-1;  x = x + K (z - h(x))
+        self.ekf.update(detection.z.reshape(-1, 1), HJacobian=H, Hx=h)
+        self.n_updates += 1
+        return True

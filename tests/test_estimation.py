@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+from scipy import stats
+
+from pandalab import kinematics, perception, robot
+from pandalab.dynamics import PandaModel
+from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.sim import CameraConfig, PandaSim
+
+
+def test_joint_filter_is_consistent_on_its_own_model():
+    """Monte Carlo on the filter's own process (white acceleration noise): the mean
+    NEES over runs stays inside the 95% chi-square band of 14 degrees of freedom."""
+    rng = np.random.default_rng(0)
+    dt, sigma_q, sigma_a, runs, steps = 1e-3, 1e-3, 5.0, 40, 150
+    nees = np.zeros((runs, steps))
+    for r in range(runs):
+        f = JointFilter(dt, sigma_q, sigma_acc=sigma_a)
+        x = f.kf.x[:, 0] + rng.multivariate_normal(np.zeros(14), f.P)
+        for k in range(steps):
+            x = f.kf.F @ x + f.kf.B @ rng.normal(0, sigma_a, 7)
+            f.predict(np.zeros(7))
+            f.update(x[:7] + rng.normal(0, sigma_q, 7))
+            error = x - np.r_[f.q, f.dq]
+            nees[r, k] = error @ np.linalg.solve(f.P, error)
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 14 * runs) / runs
+    inside = np.mean((nees.mean(axis=0) > lo) & (nees.mean(axis=0) < hi))
+    assert inside > 0.9
+    assert nees.mean() == pytest.approx(14, rel=0.1)
+
+
+def tracking_run(sigma_q, model, seconds=1.0, seed=3):
+    """PD + gravity tracking of a sine in the sim; returns truth, readings and estimates."""
+    true_model = PandaModel()
+    f = JointFilter(1e-3, sigma_q, model=model)
+    with PandaSim(seed=seed, joint_noise_std=sigma_q) as sim:
+        out = {k: [] for k in ("q", "dq", "z", "q_hat", "dq_hat")}
+        for k in range(int(seconds / sim.dt)):
+            reading = sim.read_joints()
+            f.update(reading.q)
+            q_d = robot.Q_READY + 0.3 * np.sin(2 * np.pi * 0.5 * k * sim.dt)
+            tau = true_model.gravity(f.q) + 200 * (q_d - f.q) - 20 * f.dq
+            for key, value in (("q", sim.q), ("dq", sim.dq), ("z", reading.q),
+                               ("q_hat", f.q), ("dq_hat", f.dq)):
+                out[key].append(value)
+            sim.step(tau)
+            f.predict(sim.tau_commanded)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def rms(a):
+    return float(np.sqrt(np.mean(a**2)))
+
+
+def test_model_based_filter_meets_the_targets_and_beats_constant_velocity():
+    with PandaModel() as model:
+        run = tracking_run(1e-3, model, seconds=1.5)
+    cv = tracking_run(1e-3, None, seconds=1.5)
+    skip = 500  # the first 0.5 s: the filters converge from the prior
+    raw = rms(run["z"][skip:] - run["q"][skip:])
+    finite_diff = rms(np.diff(run["z"], axis=0)[skip:] / 1e-3 - run["dq"][skip + 1:])
+    ours_q = rms(run["q_hat"][skip:] - run["q"][skip:])
+    ours_dq = rms(run["dq_hat"][skip:] - run["dq"][skip:])
+    assert raw / ours_q >= 5
+    assert finite_diff / ours_dq >= 10
+    assert rms(cv["dq_hat"][skip:] - cv["dq"][skip:]) > 2 * ours_dq
+
+
+def test_joint_filter_rejects_bad_input():
+    f = JointFilter(1e-3, 1e-3)
+    with pytest.raises(ValueError, match=r"q_measured must have shape \(7,\)"):
+        f.update(np.zeros(6))
+    with pytest.raises(ValueError, match=r"tau\[0\] = nan"):
+        f.predict(np.full(7, np.nan))
+    with pytest.raises(ValueError, match="sigma_q"):
+        JointFilter(1e-3, -1.0)
+    with pytest.raises(ValueError, match="dq_measured is required"):
+        JointFilter(1e-3, 1e-3, sigma_dq=0.01).update(robot.Q_READY)
+
+
+def test_landmark_filter_converges_to_the_object_from_noisy_detections():
+    rng = np.random.default_rng(1)
+    K = CameraConfig().intrinsics()
+    T = kinematics.fk(robot.Q_READY, "camera")
+    p_true = T[:3, 3] + T[:3, :3] @ np.array([0.02, -0.01, 0.4])
+    f = LandmarkFilter(p_true + [0.03, -0.02, 0.04], sigma_p0=0.1, sigma_depth=0.01)
+    errors = []
+    for _ in range(20):
+        z = perception.project(p_true, K, T) + rng.normal(0, [1.0, 1.0, 0.01])
+        det = perception.Detection(z[0], z[1], z[2], 50, np.zeros((1, 1), bool))
+        assert f.update(det, K, T)
+        errors.append(np.linalg.norm(f.p - p_true))
+    assert errors[-1] < 5e-3
+    assert errors[-1] < errors[0]
+    assert f.n_updates == 20
+
+
+def test_landmark_filter_ignores_missing_detections():
+    f = LandmarkFilter(np.array([0.5, 0.0, 0.02]))
+    before = f.P
+    assert not f.update(None, np.eye(3), np.eye(4))
+    np.testing.assert_array_equal(f.P, before)
+    assert f.n_updates == 0
