@@ -81,6 +81,9 @@ $(MATHJAX): $(MATHJAX_TGZ)
 	tar -xzf $< -C $(MATHJAX_DIR).tmp package/es5
 	@mv $(MATHJAX_DIR).tmp/package/es5 $(MATHJAX_DIR)
 	@rm -rf $(MATHJAX_DIR).tmp
+	@# Only tex-chtml.js is loaded (it pulls its parts from input/, output/, ui/, a11y/,
+	@# sre/); the other combined bundles would add 15 MB to the site.
+	@find $(MATHJAX_DIR) -maxdepth 1 -name '*.js' ! -name tex-chtml.js -delete
 	@touch $@
 
 # ------------------------------------------------------------------------ book
