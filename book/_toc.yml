@@ -8,6 +8,7 @@ parts:
     chapters:
       - file: modeling/index
       - file: modeling/panda-in-pybullet
+      - file: modeling/euler-lagrange-sympy
   - caption: Perception & Planning
     chapters:
       - file: perception-planning/index
