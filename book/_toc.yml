@@ -12,6 +12,7 @@ parts:
   - caption: Perception & Planning
     chapters:
       - file: perception-planning/index
+      - file: perception-planning/kalman-filtering-joints
   - caption: Control
     chapters:
       - file: control/index
