@@ -13,6 +13,7 @@ parts:
     chapters:
       - file: perception-planning/index
       - file: perception-planning/kalman-filtering-joints
+      - file: perception-planning/finding-the-object
   - caption: Control
     chapters:
       - file: control/index

@@ -656,3 +656,33 @@ def plot_rgbd(image: CameraImage, *, axes: Sequence[Axes] | None = None) -> Sequ
         ax.set_xlabel("u [px]")
         ax.set_ylabel("v [px]")
     return axes
+
+
+def plot_detection(image: CameraImage, detection, *, ax: Axes | None = None,
+                   title: str | None = None) -> Axes:
+    """The colour image with a detection's pixels outlined and its centroid marked.
+
+    Parameters
+    ----------
+    image : pandalab.sim.CameraImage
+    detection : pandalab.perception.Detection or None
+        None draws the image alone, titled "no detection".
+    ax : matplotlib Axes, optional
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    ax = _new_axes(ax)
+    ax.imshow(image.rgb)
+    if detection is None:
+        ax.set_title(title or "no detection")
+        return ax
+    ax.contour(detection.mask, levels=[0.5], colors="yellow", linewidths=1.0)
+    # Pixel (row v, column u) has its centre at (u + 0.5, v + 0.5): imshow puts it at (u, v).
+    ax.plot(detection.u - 0.5, detection.v - 0.5, "+", color="yellow", markersize=12)
+    ax.set_title(title or f"{detection.n_pixels} pixels, depth {detection.depth:.3f} m")
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    return ax

@@ -99,3 +99,36 @@ def test_bad_depth_is_rejected():
         perception.back_project(1, 1, -1, np.eye(3), np.eye(4))
     with pytest.raises(ValueError, match="behind the camera"):
         perception.project([0, 0, -1], np.eye(3), np.eye(4))
+
+
+def test_scan_locates_the_box_within_5mm_after_20_noisy_detections():
+    """The chapter's scan: 1 cm depth noise, 1 mrad joint noise, pose from the joint filter."""
+    from pandalab.estimation import JointFilter, LandmarkFilter
+    from pandalab.sim import CameraConfig
+
+    camera = CameraConfig(depth_noise_std=0.01, rgb_noise_std=5.0)
+    with PandaSim(seed=0, joint_noise_std=1e-3, camera=camera) as sim, PandaModel() as model:
+        box = sim.add_object([0.42, 0.06, 0.02], 0.3, colour=RED)
+        joint_filter = JointFilter(sim.dt, 1e-3, model=model)
+        kp, kd = np.array([300, 300, 300, 300, 60, 60, 20.0]), np.array([30, 30, 30, 30, 6, 6, 2.0])
+        views = [(0, 0), (0.1, 0), (-0.1, 0), (0, 0.08), (0, -0.08)]
+        landmark = None
+        for i in range(20):
+            q_view = robot.Q_READY + np.r_[views[i % 5], np.zeros(5)]
+            for _ in range(150):
+                joint_filter.update(sim.read_joints().q)
+                sim.step(model.gravity(joint_filter.q) + kp * (q_view - joint_filter.q)
+                         - kd * joint_filter.dq)
+                joint_filter.predict(sim.tau_commanded)
+            image = sim.camera_image()
+            T = kinematics.fk(joint_filter.q, "camera")
+            det = perception.detect(image, RED)
+            assert det is not None
+            if landmark is None:
+                landmark = LandmarkFilter(
+                    perception.back_project(det.u, det.v, det.depth, image.K, T))
+            else:
+                landmark.update(det, image.K, T)
+        top = sim.object_pose(box)[0] + [0, 0, 0.02]
+        assert np.linalg.norm(landmark.p - top) < 5e-3
+        assert landmark.n_updates == 19

@@ -296,3 +296,19 @@ def test_plot_rgbd_shows_colour_and_depth():
     assert ax_rgb.images[0].get_array().shape == (120, 160, 3)
     np.testing.assert_array_equal(ax_depth.images[0].get_array(), image.depth)
     plt.close("all")
+
+
+def test_plot_detection_outlines_the_mask_and_marks_the_centroid():
+    from pandalab import perception
+    from pandalab.sim import PandaSim
+
+    with PandaSim() as sim:
+        sim.add_object([0.33, 0.0, 0.02], 0.2, colour=(0.85, 0.1, 0.1, 1.0))
+        image = sim.camera_image()
+    detection = perception.detect(image, (0.85, 0.1, 0.1))
+    ax = viz.plot_detection(image, detection)
+    u, v = ax.lines[0].get_data()
+    assert (u[0], v[0]) == (detection.u - 0.5, detection.v - 0.5)
+    assert "pixels" in ax.get_title()
+    assert viz.plot_detection(image, None).get_title() == "no detection"
+    plt.close("all")
