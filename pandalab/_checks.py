@@ -50,3 +50,10 @@ def as_joint_vector(x, name: str, lower: np.ndarray, upper: np.ndarray, unit: st
                     tol: float = 0.0) -> np.ndarray:
     """:func:`as_vector` then :func:`check_within`: a finite (n,) vector inside the bounds."""
     return check_within(as_vector(x, name, len(lower)), lower, upper, name, unit, tol)
+
+
+def as_count(n, name: str, minimum: int) -> int:
+    """Return ``n`` as an int >= ``minimum`` or raise ValueError (bools are refused)."""
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {n!r}")
+    return int(n)

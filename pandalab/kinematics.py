@@ -1,4 +1,4 @@
-r"""Forward kinematics and Jacobians of the Panda from its modified DH parameters.
+r"""Forward and inverse kinematics and Jacobians of the Panda from its modified DH parameters.
 
 Franka describes the arm with Craig's *modified* Denavit-Hartenberg (MDH)
 convention: frame :math:`i` sits on the axis of joint :math:`i` (its z axis *is*
@@ -21,15 +21,25 @@ Frames
 of :func:`fk`, :func:`jacobian` and :func:`jacobian_dot`) and ``"camera"``
 (the eye-in-hand camera, ``hand @ robot.T_HAND_CAMERA``).
 
+Inverse kinematics
+------------------
+:func:`ik` solves for a full pose (position and orientation) by damped least
+squares within the joint limits, with a posture term in the null space and random
+restarts; :func:`check_pose` validates a homogeneous transform.
+
 Units: metres and radians throughout.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg import lapack
 
 from pandalab import robot
-from pandalab._checks import as_joint_vector, as_vector
+from pandalab._checks import as_count, as_joint_vector, as_positive, as_vector
+from pandalab.errors import IKError
 
 # --------------------------------------------------------------------------- #
 # Modified DH table of the Panda, Franka Control Interface documentation,
@@ -135,16 +145,27 @@ def _mdh_steps(theta: np.ndarray) -> np.ndarray:
     return T
 
 
+# Levi-Civita symbol laid out so that (a outer b).reshape(9) @ _EPS9 = a x b.
+_EPS9 = np.zeros((3, 3, 3))
+_EPS9[0, 1, 2] = _EPS9[1, 2, 0] = _EPS9[2, 0, 1] = 1.0
+_EPS9[0, 2, 1] = _EPS9[2, 1, 0] = _EPS9[1, 0, 2] = -1.0
+_EPS9 = _EPS9.transpose(1, 2, 0).reshape(9, 3)
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product a x b of (..., 3) arrays (twice as fast as np.cross)."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+    """Row-wise cross product a x b of (..., 3) arrays.
+
+    One outer product and one matrix product: four times faster than slicing the
+    components for the (7, 3) stacks of the Jacobian, and bit-identical (the
+    entries of ``_EPS9`` are 0 and +-1, so no rounding is added).
+    """
+    outer = a[..., :, None] * b[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 9) @ _EPS9
 
 
-def _check_q(q) -> np.ndarray:
+def _check_q(q, name: str = "q") -> np.ndarray:
     """Validate a joint vector once, at the public boundary."""
-    return as_joint_vector(q, "q", _LIMITS.q_min, _LIMITS.q_max, "rad", tol=1e-9)
+    return as_joint_vector(q, name, _LIMITS.q_min, _LIMITS.q_max, "rad", tol=1e-9)
 
 
 def _frame_index(frame: str) -> int:
@@ -222,14 +243,22 @@ def fk(q, frame: str = "grasp") -> np.ndarray:
     return _pose(_chain(_check_q(q)), index).copy()
 
 
-def _jacobian_terms(q: np.ndarray, index: int):
+def _jacobian_terms(poses: np.ndarray, index: int):
     """Joint axes z_i, joint origins o_i (7, 3), the point p (3,), joints in use."""
-    poses = _chain(q)
     n = min(index + 1, robot.N_JOINTS)    # link k moves with joints 1..k only
     z = poses[: robot.N_JOINTS, :3, 2]     # MDH: the z axis of frame i is joint axis i
     o = poses[: robot.N_JOINTS, :3, 3]
     p = _pose(poses, index)[:3, 3]
     return z, o, p, n
+
+
+def _geometric_jacobian(poses: np.ndarray, index: int) -> np.ndarray:
+    """:func:`jacobian` from the chain of a validated configuration."""
+    z, o, p, n = _jacobian_terms(poses, index)
+    J = np.zeros((6, robot.N_JOINTS))
+    J[:3, :n] = _cross(z[:n], p - o[:n]).T
+    J[3:, :n] = z[:n].T
+    return J
 
 
 def jacobian(q, frame: str = "grasp") -> np.ndarray:
@@ -258,11 +287,7 @@ def jacobian(q, frame: str = "grasp") -> np.ndarray:
     numpy.ndarray, shape (6, 7)
         Linear rows first ([m/rad]), then angular rows ([rad/rad]).
     """
-    z, o, p, n = _jacobian_terms(_check_q(q), _frame_index(frame))
-    J = np.zeros((6, robot.N_JOINTS))
-    J[:3, :n] = _cross(z[:n], p - o[:n]).T
-    J[3:, :n] = z[:n].T
-    return J
+    return _geometric_jacobian(_chain(_check_q(q)), _frame_index(frame))
 
 
 def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
@@ -296,7 +321,7 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     """
     q = _check_q(q)
     dq = as_vector(dq, "dq", robot.N_JOINTS)
-    z, o, p, n = _jacobian_terms(q, _frame_index(frame))
+    z, o, p, n = _jacobian_terms(_chain(q), _frame_index(frame))
     z, o, w = z[:n], o[:n], z[:n] * dq[:n, None]   # w_j = z_j dq_j
     omega = np.cumsum(w, axis=0)                   # omega_i, inclusive sums
     # v_{o_i} = omega_i x o_i - sum_{j<=i} w_j x o_j (the j = i term vanishes).
@@ -313,11 +338,6 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
 # --------------------------------------------------------------------------- #
 # Pose helpers
 # --------------------------------------------------------------------------- #
-
-def _skew_vee(R: np.ndarray) -> np.ndarray:
-    """vee((R - R^T) / 2) = sin(theta) u for a rotation by theta about u."""
-    return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-
 
 def rotation_vector(R) -> np.ndarray:
     r"""Rotation vector :math:`\theta u` of a rotation matrix, :math:`0 \le \theta \le \pi`.
@@ -346,17 +366,29 @@ def rotation_vector(R) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"R must have shape (3, 3), got {R.shape}")
-    s_u = _skew_vee(R)
-    s = np.linalg.norm(s_u)
-    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arctan2(s, c)
+    return _rotation_vector(R)
+
+
+def _rotation_vector(R: np.ndarray) -> np.ndarray:
+    """:func:`rotation_vector` of a (3, 3) float array, in scalar arithmetic.
+
+    IK evaluates it every iteration; on nine Python floats it is five times faster
+    than on numpy views.
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    # vee((R - R^T) / 2) = sin(theta) u
+    x, y, z = 0.5 * (r21 - r12), 0.5 * (r02 - r20), 0.5 * (r10 - r01)
+    s = math.sqrt(x * x + y * y + z * z)
+    c = min(max((r00 + r11 + r22 - 1.0) / 2.0, -1.0), 1.0)
+    theta = math.atan2(s, c)
     if c > -0.5:   # theta < 120 deg: sin(theta) is large enough to divide by
         # theta / sin(theta) -> 1 as theta -> 0; atan2 keeps the ratio exact for tiny s.
-        return (theta / s if s > 0.0 else 1.0) * s_u
+        k = theta / s if s > 0.0 else 1.0
+        return np.array([k * x, k * y, k * z])
     B = 0.5 * (R + R.T) - c * np.eye(3)            # (1 - c) u u^T
-    k = int(np.argmax(np.diag(B)))
-    u = B[:, k] / np.linalg.norm(B[:, k])
-    if u @ s_u < 0:                                 # sign from sin(theta) u
+    i = int(np.argmax(np.diag(B)))
+    u = B[:, i] / np.linalg.norm(B[:, i])
+    if u @ (x, y, z) < 0:                           # sign from sin(theta) u
         u = -u
     return theta * u
 
@@ -378,10 +410,14 @@ def pose_error(T_current, T_target) -> np.ndarray:
     numpy.ndarray, shape (6,)
         Position error [m], then orientation error as a rotation vector [rad].
     """
-    Tc, Tt = _as_pose(T_current, "T_current"), _as_pose(T_target, "T_target")
+    return _pose_error(_as_pose(T_current, "T_current"), _as_pose(T_target, "T_target"))
+
+
+def _pose_error(Tc: np.ndarray, Tt: np.ndarray) -> np.ndarray:
+    """:func:`pose_error` of (4, 4) float arrays."""
     e = np.empty(6)
     e[:3] = Tt[:3, 3] - Tc[:3, 3]
-    e[3:] = rotation_vector(Tt[:3, :3] @ Tc[:3, :3].T)
+    e[3:] = _rotation_vector(Tt[:3, :3] @ Tc[:3, :3].T)
     return e
 
 
@@ -417,3 +453,279 @@ def quat_xyzw_to_matrix(quat) -> np.ndarray:
     v = np.array([x, y, z])
     skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * skew
+
+
+# --------------------------------------------------------------------------- #
+# Inverse kinematics
+# --------------------------------------------------------------------------- #
+
+Q_MIDDLE = (_LIMITS.q_min + _LIMITS.q_max) / 2
+"""Middle of the joint ranges [rad]: the default posture and first guess of :func:`ik`."""
+Q_MIDDLE.setflags(write=False)
+
+_POSE_TOL = 1e-6          # accepted deviation of T_target from a rigid transform
+# Damping lambda = mu E + _LAMBDA_BIAS [m^2 = rad^2]: the floor only keeps the system
+# regular; larger floors slow the convergence to poses at the reach boundary, where
+# the Jacobian is nearly singular.
+_LAMBDA_BIAS = 1e-8
+_MU_UP, _MU_DOWN, _MU_MIN, _MU_MAX = 4.0, 0.5, 1e-3, 1e6   # mu after reject/accept, bounds
+_EPS_NULL = 1e-4          # damping of the null-space projector [m^2 = rad^2]
+_POSTURE_PROGRESS = 0.5   # a step with the posture term must at least halve E
+# A descent has stalled when E has not halved in 8 iterations while above 1e-6
+# (|e| ~ 1.4 mm): below that it is slow, not stuck (a pose at the reach boundary).
+_STALL_WINDOW, _STALL_RATIO, _STALL_ENERGY = 8, 0.5, 1e-6
+# Odd restarts start in the middle half of each joint range: descents from there
+# succeed half as often again as from anywhere (they are rarely pinned against a
+# limit); even ones use the whole range, for poses reachable only near the limits.
+_RESTART_LOW = _LIMITS.q_min + 0.25 * (_LIMITS.q_max - _LIMITS.q_min)
+_RESTART_HIGH = _LIMITS.q_max - 0.25 * (_LIMITS.q_max - _LIMITS.q_min)
+
+
+def check_pose(T, name: str = "T") -> np.ndarray:
+    """Return ``T`` as a float (4, 4) rigid transform or raise ValueError saying why.
+
+    Checks the shape, finiteness, the last row ``[0, 0, 0, 1]`` and that the rotation
+    block is orthonormal with determinant +1, each to 1e-6.
+
+    Examples
+    --------
+    >>> check_pose(np.diag([1.0, 1.0, -1.0, 1.0]), "T_target")
+    Traceback (most recent call last):
+    ...
+    ValueError: T_target[:3, :3] has determinant -1.000000, expected +1 (a reflection)
+    """
+    T = _as_pose(T, name)
+    if not np.isfinite(T).all():
+        i, j = np.argwhere(~np.isfinite(T))[0]
+        raise ValueError(f"{name}[{i}, {j}] = {T[i, j]} is not finite")
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > _POSE_TOL:
+        raise ValueError(f"{name} must have the last row [0, 0, 0, 1], got {T[3]}")
+    R = T[:3, :3]
+    deviation = np.abs(R.T @ R - np.eye(3)).max()
+    if deviation > _POSE_TOL:
+        raise ValueError(f"{name}[:3, :3] is not orthonormal: max |R^T R - I| = "
+                         f"{deviation:.2e} > {_POSE_TOL:.0e}")
+    det = np.linalg.det(R)
+    if abs(det - 1.0) > _POSE_TOL:
+        raise ValueError(f"{name}[:3, :3] has determinant {det:.6f}, expected +1 (a reflection)")
+    return T
+
+
+def _energy(e: np.ndarray) -> float:
+    """E = e^T e / 2: metres and radians weigh alike (1 rad ~ 1 m, the arm's reach)."""
+    return 0.5 * float(e @ e)
+
+
+def _converged(e: np.ndarray, tol_position: float, tol_orientation: float) -> bool:
+    return bool(e[:3] @ e[:3] <= tol_position**2 and e[3:] @ e[3:] <= tol_orientation**2)
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cholesky solve of a symmetric positive definite system (LAPACK dposv: a fifth
+    of the call overhead of numpy.linalg.solve at 7 x 7)."""
+    _, x, info = lapack.dposv(A, b)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dposv failed with info = {info}")
+    return x
+
+
+def _lm_step(J: np.ndarray, e: np.ndarray, lam: float,
+             d_posture: np.ndarray | None) -> np.ndarray:
+    r"""Damped step towards the pose plus the posture step in the null space of J.
+
+    .. math::
+
+        \Delta q = (J^T J + \lambda I)^{-1} J^T e
+                 + \epsilon (J^T J + \epsilon I)^{-1} \Delta q_p
+
+    The second term is the damped null-space projection
+    :math:`(I - (J^T J + \epsilon I)^{-1} J^T J)\,\Delta q_p`; a small fixed
+    :math:`\epsilon` keeps it a projection however large the task damping is.
+    """
+    JtJ = J.T @ J
+    diagonal = slice(None, None, J.shape[1] + 1)        # of the flattened n x n matrix
+    A = JtJ.copy()
+    A.flat[diagonal] += lam
+    dq = _spd_solve(A, J.T @ e)
+    if d_posture is not None:
+        JtJ.flat[diagonal] += _EPS_NULL
+        dq += _EPS_NULL * _spd_solve(JtJ, d_posture)
+    return dq
+
+
+def _free_joints(q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """Joints not pressed against a limit by ``dq``, shape (7,) bool."""
+    return ~(((q <= _LIMITS.q_min) & (dq < 0.0)) | ((q >= _LIMITS.q_max) & (dq > 0.0)))
+
+
+def _limited_step(J: np.ndarray, e: np.ndarray, lam: float, q: np.ndarray,
+                  d_posture: np.ndarray | None) -> np.ndarray:
+    """:func:`_lm_step`, re-solved without the joints that it pushes into a limit
+    (clamping alone would lose their share of the step and stall at the limit)."""
+    dq = _lm_step(J, e, lam, d_posture)
+    free = _free_joints(q, dq)
+    if not free.all():
+        dq = np.zeros(robot.N_JOINTS)
+        dq[free] = _lm_step(J[:, free], e, lam, None if d_posture is None else d_posture[free])
+    return dq
+
+
+def _lm_descent(T_target: np.ndarray, q: np.ndarray, index: int, posture: np.ndarray,
+                posture_gain: float, tols: tuple[float, float], max_iterations: int):
+    """One Levenberg-Marquardt descent from ``q``: (q, e, converged)."""
+    poses = _chain(q)
+    e = _pose_error(_pose(poses, index), T_target)
+    E = _energy(e)
+    J = _geometric_jacobian(poses, index)
+    mu, with_posture, history = 1.0, posture_gain > 0.0, [E]
+    for _ in range(max_iterations):
+        if _converged(e, *tols):
+            return q, e, True
+        # Sugihara's damping: large far from the target (gradient-like steps), small
+        # near it (Gauss-Newton, quadratic convergence); mu adapts on accept/reject.
+        lam = mu * E + _LAMBDA_BIAS
+        d_posture = posture_gain * (posture - q) if with_posture else None
+        q_new = np.clip(q + _limited_step(J, e, lam, q, d_posture),
+                        _LIMITS.q_min, _LIMITS.q_max)
+        poses = _chain(q_new)
+        e_new = _pose_error(_pose(poses, index), T_target)
+        E_new = _energy(e_new)
+        if E_new < (_POSTURE_PROGRESS if with_posture else 1.0) * E:
+            q, e, E = q_new, e_new, E_new
+            J = _geometric_jacobian(poses, index)
+            mu = max(mu * _MU_DOWN, _MU_MIN)
+        elif with_posture:
+            # The null-space step moves the hand at second order; once that is what
+            # limits the progress, the posture has done its part for this descent.
+            with_posture = False
+        else:
+            mu *= _MU_UP
+        history.append(E)
+        stalled = (len(history) > _STALL_WINDOW and E > _STALL_ENERGY
+                   and E > _STALL_RATIO * history[-1 - _STALL_WINDOW])
+        if stalled or mu > _MU_MAX:
+            break
+    return q, e, _converged(e, *tols)
+
+
+def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int = 50,
+       max_iterations: int = 100, tol_position: float = 1e-5, tol_orientation: float = 1e-4,
+       posture=None, posture_gain: float = 0.3) -> np.ndarray:
+    r"""Inverse kinematics: joint angles that put ``frame`` at the pose ``T_target``.
+
+    Levenberg-Marquardt (damped least squares) on the full pose error
+    :math:`e(q) = \mathrm{pose\_error}(T(q), T_\text{target})` (world frame, position
+    [m] and rotation vector [rad], weighted alike), with a posture term in the null
+    space of the Jacobian :math:`J` and every iterate clamped into the joint limits:
+
+    .. math::
+
+        \Delta q = (J^T J + \lambda I)^{-1} J^T e
+                 + \epsilon (J^T J + \epsilon I)^{-1}\, k_p (q_p - q),
+        \qquad \lambda = \mu E + \lambda_0, \quad E = \tfrac12 e^T e .
+
+    *Damping.* :math:`\lambda` grows with the error (Sugihara 2011): gradient-like
+    steps far from the target, Gauss-Newton steps (quadratic convergence) near it.
+    A step that does not lower :math:`E` is rejected and retried with :math:`4\mu`;
+    an accepted one halves :math:`\mu`.
+
+    *Posture.* :math:`\epsilon (J^T J + \epsilon I)^{-1} = I - (J^T J + \epsilon I)^{-1}
+    J^T J` projects onto the null space of :math:`J`: seven joints for six pose
+    coordinates leave one self-motion (the elbow swinging about the shoulder-wrist
+    line), which the term uses to move towards ``posture``.  A step with it must halve
+    :math:`E`; the first time one does not, the term is dropped for the rest of the
+    descent (its second-order motion of the hand would otherwise slow the final
+    convergence).
+
+    *Limits.* Joints at a limit that a step would push further out are frozen and
+    the step re-solved without them.
+
+    *Restarts.* A descent that stalls (:math:`E` not halved in 8 iterations, a local
+    minimum, usually against a limit) is followed by one from a random configuration
+    drawn with ``rng``: alternately from the middle half of each joint range and from
+    the whole range.  The least-error configuration of all descents is reported when
+    none converges.
+
+    Parameters
+    ----------
+    T_target : array_like, shape (4, 4)
+        Desired pose of ``frame`` in the world frame (rotation, position [m]).
+    q0 : array_like, shape (7,), optional
+        First guess [rad], within the limits; default ``posture``.
+    frame : str
+        One of ``FRAMES`` (default ``"grasp"``).
+    rng : numpy.random.Generator or int, optional
+        Source of the restart configurations.  The default is the fixed seed 0, so
+        that ``ik`` is a deterministic function of its arguments.
+    max_restarts : int
+        Random restarts after the descent from ``q0``.
+    max_iterations : int
+        Iterations per descent.
+    tol_position, tol_orientation : float
+        Success when :math:`\|e_p\| \le` ``tol_position`` [m] and
+        :math:`\|e_\omega\| \le` ``tol_orientation`` [rad].
+    posture : array_like, shape (7,), optional
+        Preferred configuration :math:`q_p` [rad]; default ``Q_MIDDLE``, the middle of
+        the joint ranges (the classic choice: it keeps the joints away from their limits).
+    posture_gain : float
+        :math:`k_p \in [0, 1]`, fraction of the way to ``posture`` asked per iteration;
+        0 disables the posture term.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7,)
+        Joint angles [rad], within ``robot.joint_limits()``.
+
+    Raises
+    ------
+    IKError
+        No descent met the tolerances (e.g. the pose is out of reach); ``residual`` is
+        the norm of the best pose error reached [m and rad combined].
+    ValueError
+        ``T_target`` is not a rigid transform, or another argument is invalid.
+
+    Notes
+    -----
+    A random reachable pose takes a median of 13 iterations, about 1 ms on the
+    course's 2-core machine (``benchmarks/bench_ik.py``); an unreachable one costs all
+    51 descents, 50-100 ms.
+
+    Examples
+    --------
+    >>> from pandalab.robot import Q_READY
+    >>> T = fk(Q_READY)
+    >>> T[:3, 3] += [0.1, 0.2, -0.1]                  # 10 cm forward, 20 cm left, 10 cm down
+    >>> q = ik(T, Q_READY)
+    >>> bool(np.linalg.norm(fk(q)[:3, 3] - T[:3, 3]) < 1e-5)
+    True
+    """
+    T_target = check_pose(T_target, "T_target")
+    index = _frame_index(frame)
+    posture = Q_MIDDLE if posture is None else _check_q(posture, "posture")
+    # Clamped: the limits accept rounding of 1e-9 rad, the iterates none.
+    q = np.clip(posture if q0 is None else _check_q(q0, "q0"), _LIMITS.q_min, _LIMITS.q_max)
+    tols = (as_positive(tol_position, "tol_position"),
+            as_positive(tol_orientation, "tol_orientation"))
+    posture_gain = as_positive(posture_gain, "posture_gain", upper=1.0, allow_zero=True)
+    max_restarts = as_count(max_restarts, "max_restarts", minimum=0)
+    max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
+    rng = np.random.default_rng(0 if rng is None else rng)
+
+    best_q, best_e = q, None
+    for attempt in range(max_restarts + 1):
+        if attempt > 0:
+            q = (rng.uniform(_RESTART_LOW, _RESTART_HIGH) if attempt % 2
+                 else rng.uniform(_LIMITS.q_min, _LIMITS.q_max))
+        q, e, converged = _lm_descent(T_target, q, index, posture, posture_gain, tols,
+                                      max_iterations)
+        if converged:
+            return q
+        if best_e is None or e @ e < best_e @ best_e:
+            best_q, best_e = q, e
+    raise IKError(f"no configuration puts {frame!r} at T_target within {tols[0]:.1e} m and "
+                  f"{tols[1]:.1e} rad after {max_restarts + 1} descents: the best is "
+                  f"{np.linalg.norm(best_e[:3]):.3g} m and {np.linalg.norm(best_e[3:]):.3g} "
+                  f"rad away (q = {np.array2string(best_q, precision=3)})",
+                  float(np.linalg.norm(best_e)))
+
+

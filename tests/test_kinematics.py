@@ -8,6 +8,7 @@ import pytest
 from conftest import random_configurations
 
 from pandalab import kinematics, robot
+from pandalab.errors import IKError
 
 # PyBullet link index of every URDF link frame in kinematics.LINK_FRAMES.
 BULLET_LINK = {"link1": 0, "link2": 1, "link3": 2, "link4": 3, "link5": 4, "link6": 5,
@@ -301,3 +302,141 @@ def test_bad_velocity_and_frame_are_rejected():
         kinematics.jacobian(robot.Q_READY, frame="tcp")
     with pytest.raises(ValueError, match=r"R must have shape \(3, 3\)"):
         kinematics.rotation_vector(np.eye(4))
+
+
+# --------------------------------------------------------------------------- #
+# Inverse kinematics
+# --------------------------------------------------------------------------- #
+
+def pose_errors(q, T_target, frame="grasp"):
+    """Position [m] and orientation [rad] error of fk(q) against T_target."""
+    e = kinematics.pose_error(kinematics.fk(q, frame), T_target)
+    return np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
+
+
+def within_limits(q):
+    lim = robot.joint_limits()
+    return bool(np.all(q >= lim.q_min) and np.all(q <= lim.q_max))
+
+
+def test_ik_reaches_random_reachable_poses(rng):
+    """The issue's targets on 200 poses: every one solved to the default tolerances."""
+    for q_true in random_configurations(rng, 200, margin=0.0):
+        T = kinematics.fk(q_true)
+        q = kinematics.ik(T)
+        position, orientation = pose_errors(q, T)
+        assert position <= 1e-5 and orientation <= 1e-4
+        assert within_limits(q)
+
+
+def test_ik_solves_poses_whose_configuration_is_at_the_limits(rng):
+    lim = robot.joint_limits()
+    for q_true in random_configurations(rng, 10, margin=0.0):
+        at_limit = rng.random(7) < 0.4
+        q_true[at_limit] = np.where(rng.random(7) < 0.5, lim.q_min, lim.q_max)[at_limit]
+        T = kinematics.fk(q_true)
+        q = kinematics.ik(T)
+        assert max(pose_errors(q, T)) <= 1e-4
+        assert within_limits(q)
+
+
+def test_ik_other_frame_and_tolerances(rng):
+    q_true = random_configurations(rng, 1)[0]
+    T = kinematics.fk(q_true, "hand")
+    q = kinematics.ik(T, frame="hand", tol_position=1e-9, tol_orientation=1e-9)
+    position, orientation = pose_errors(q, T, "hand")
+    assert position <= 1e-9 and orientation <= 1e-9
+
+
+def test_ik_from_a_nearby_guess_stays_on_its_branch(rng):
+    """Seeded with a configuration near a solution, IK returns that solution's branch."""
+    for q_true in random_configurations(rng, 20, margin=0.2):
+        q0 = q_true + rng.normal(0.0, 0.02, 7)
+        q = kinematics.ik(kinematics.fk(q_true), q0, posture=q0, max_restarts=0)
+        assert np.abs(q - q_true).max() < 0.1
+
+
+def a_pose_that_needs_restarts(rng):
+    """A reachable pose on which the first descent (from the posture) fails."""
+    for q_true in random_configurations(rng, 200, margin=0.0):
+        T = kinematics.fk(q_true)
+        try:
+            kinematics.ik(T, max_restarts=0)
+        except IKError:
+            return T
+    raise AssertionError("every first descent converged")
+
+
+def test_ik_restarts_are_deterministic_with_a_seed(rng):
+    T = a_pose_that_needs_restarts(rng)
+    q_int = kinematics.ik(T, rng=7)
+    np.testing.assert_array_equal(kinematics.ik(T, rng=7), q_int)
+    np.testing.assert_array_equal(kinematics.ik(T, rng=np.random.default_rng(7)), q_int)
+    np.testing.assert_array_equal(kinematics.ik(T), kinematics.ik(T))  # default seed 0
+    assert max(pose_errors(q_int, T)) <= 1e-4
+
+
+def test_ik_raises_with_the_residual_for_an_unreachable_pose():
+    T = kinematics.fk(robot.Q_READY)
+    T[:3, 3] += [2.0, 0.0, 0.0]         # 2.3 m from the base: the arm reaches about 1 m
+    with pytest.raises(IKError, match=r"no configuration puts 'grasp' at T_target") as info:
+        kinematics.ik(T, max_restarts=5)
+    assert 1.0 < info.value.residual < 2.5     # the best is still more than 1 m away
+
+
+def test_ik_posture_moves_the_solution_in_the_null_space(rng):
+    """Asked for a posture that also solves the pose, IK lands nearer to it, on the pose."""
+    nearer, distances = 0, []
+    for q_true in random_configurations(rng, 20, margin=0.3):
+        T = kinematics.fk(q_true)
+        q0 = q_true + rng.normal(0.0, 0.3, 7)
+        q0 = np.clip(q0, robot.joint_limits().q_min, robot.joint_limits().q_max)
+        with_posture = kinematics.ik(T, q0, posture=q_true, max_restarts=0)
+        without = kinematics.ik(T, q0, posture_gain=0.0, max_restarts=0)
+        for q in (with_posture, without):
+            position, orientation = pose_errors(q, T)
+            assert position <= 1e-5 and orientation <= 1e-4
+        d_with, d_without = (np.linalg.norm(q - q_true) for q in (with_posture, without))
+        nearer += d_with < d_without
+        distances.append((d_with, d_without))
+    mean_with, mean_without = np.mean(distances, axis=0)
+    assert nearer >= 15
+    assert mean_with < 0.6 * mean_without
+
+
+def rigid(R=None, t=(0.3, 0.0, 0.5)):
+    return homogeneous(np.eye(3) if R is None else R, t)
+
+
+@pytest.mark.parametrize("T, match", [
+    (np.eye(3), r"T_target must have shape \(4, 4\), got \(3, 3\)"),
+    (np.where(np.eye(4) == 1, np.nan, 0.0), r"T_target\[0, 0\] = nan is not finite"),
+    (rigid(1.01 * np.eye(3)),
+     r"T_target\[:3, :3\] is not orthonormal: max \|R\^T R - I\| = 2\.01e-02"),
+    (rigid(np.diag([1.0, 1.0, -1.0])), r"determinant -1\.000000, expected \+1"),
+    (np.vstack([rigid()[:3], [0.0, 0.0, 1.0, 1.0]]), r"last row \[0, 0, 0, 1\], got"),
+])
+def test_ik_rejects_a_target_that_is_not_a_rigid_transform(T, match):
+    with pytest.raises(ValueError, match=match):
+        kinematics.ik(T)
+
+
+def test_ik_accepts_rounding_in_the_rotation():
+    q_true = np.array([0.3, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5])
+    T = kinematics.fk(q_true)
+    T[:3, :3] *= 1 + 2e-7               # R^T R - I = 4e-7 < 1e-6
+    assert max(pose_errors(kinematics.ik(T), kinematics.fk(q_true))) < 1e-4
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(q0=np.zeros(6)), r"q0 must have shape \(7,\)"),
+    (dict(posture=Q_BAD_JOINT4), r"posture\[3\] = 0\.5000 rad is outside"),
+    (dict(tol_position=0.0), r"tol_position = 0\.0 is outside \(0, inf\]"),
+    (dict(posture_gain=1.5), r"posture_gain = 1\.5 is outside \[0, 1\.0\]"),
+    (dict(max_restarts=-1), r"max_restarts must be an integer >= 0, got -1"),
+    (dict(max_iterations=2.5), r"max_iterations must be an integer >= 1, got 2\.5"),
+    (dict(frame="tcp"), r"unknown frame 'tcp'"),
+])
+def test_ik_rejects_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        kinematics.ik(kinematics.fk(robot.Q_READY), **kwargs)
