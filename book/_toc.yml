@@ -14,6 +14,8 @@ parts:
       - file: perception-planning/index
       - file: perception-planning/kalman-filtering-joints
       - file: perception-planning/finding-the-object
+      - file: perception-planning/kinematics-and-ik
+      - file: perception-planning/rrt-and-trajectories
   - caption: Control
     chapters:
       - file: control/index
