@@ -1,0 +1,129 @@
+"""Accuracy of the joint filter and of the object's localisation, beside their baselines.
+
+Joint filter, at sigma = 1 mrad, on one closed-loop tracking run: RMS errors of
+the model-based Kalman filter against the raw readings, one-step finite
+differences and a constant-velocity Kalman filter run on the same readings.
+Object: the landmark EKF's error after each of 20 detections with 1 cm depth
+noise, against a single back-projected detection.
+
+    python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from pandalab import kinematics, perception, robot
+from pandalab.dynamics import PandaModel
+from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.sim import CameraConfig, PandaSim
+
+SIGMA_Q = 1e-3
+KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
+KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
+RED = (0.85, 0.1, 0.1, 1.0)
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def move(sim: PandaSim, joint_filter: JointFilter, model: PandaModel, q_d_of_t, steps: int,
+         log: dict | None = None) -> None:
+    """PD + gravity on the filter's estimate; optionally log truth, readings and torques."""
+    for _ in range(steps):
+        z = sim.read_joints().q
+        joint_filter.update(z)
+        q_hat, dq_hat = joint_filter.q, joint_filter.dq
+        sim.step(model.gravity(q_hat) + KP * (q_d_of_t(sim.t) - q_hat) - KD * dq_hat)
+        if log is not None:
+            for key, value in (("q", sim.q), ("dq", sim.dq), ("z", z), ("tau", sim.tau_commanded),
+                               ("q_hat", q_hat), ("dq_hat", dq_hat)):
+                log[key].append(value)
+        joint_filter.predict(sim.tau_commanded)
+
+
+def joint_filter_errors(model: PandaModel, seconds: float, seed: int) -> dict[str, tuple]:
+    log = {k: [] for k in ("q", "dq", "z", "tau", "q_hat", "dq_hat")}
+    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
+        move(sim, JointFilter(sim.dt, SIGMA_Q, model=model), model,
+             lambda t: robot.Q_READY + 0.3 * np.sin(np.pi * t), int(seconds / sim.dt), log)
+    log = {k: np.array(v) for k, v in log.items()}
+    # The truth logged with a step is the state after it; the estimate was before it.
+    q_true, dq_true = log["q"][:-1], log["dq"][:-1]
+    q_hat, dq_hat, z = log["q_hat"][1:], log["dq_hat"][1:], log["z"][1:]
+    cv = JointFilter(1e-3, SIGMA_Q, sigma_acc=20.0)
+    cv_q, cv_dq = [], []
+    for z_k, tau_k in zip(log["z"], log["tau"], strict=True):
+        cv.update(z_k)
+        cv_q.append(cv.q)
+        cv_dq.append(cv.dq)
+        cv.predict(tau_k)
+    skip = 500  # 0.5 s for the filters to converge
+    fd = np.diff(log["z"], axis=0) / 1e-3
+    return {
+        "raw readings / finite differences": (rms(z[skip:] - q_true[skip:]),
+                                              rms(fd[skip:] - dq_true[skip:])),
+        "constant-velocity KF": (rms(np.array(cv_q)[1:][skip:] - q_true[skip:]),
+                                 rms(np.array(cv_dq)[1:][skip:] - dq_true[skip:])),
+        "model-based KF (pandalab)": (rms(q_hat[skip:] - q_true[skip:]),
+                                      rms(dq_hat[skip:] - dq_true[skip:])),
+    }
+
+
+def object_errors(model: PandaModel, seed: int, n_detections: int = 20) -> tuple[float, list]:
+    """Error of one back-projected detection and of the EKF after each detection [m]."""
+    camera = CameraConfig(depth_noise_std=0.01, rgb_noise_std=5.0)
+    views = [(0, 0), (0.1, 0), (-0.1, 0), (0, 0.08), (0, -0.08)]
+    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q, camera=camera) as sim:
+        box = sim.add_object([0.42, 0.06, 0.02], 0.3, colour=RED)
+        joint_filter = JointFilter(sim.dt, SIGMA_Q, model=model)
+        landmark, single, errors = None, None, []
+        for i in range(n_detections):
+            q_view = robot.Q_READY + np.r_[views[i % len(views)], np.zeros(5)]
+            move(sim, joint_filter, model, lambda t, q=q_view: q, 150)
+            image = sim.camera_image()
+            T = kinematics.fk(joint_filter.q, "camera")
+            det = perception.detect(image, RED)
+            top = sim.object_pose(box)[0] + [0, 0, 0.02]
+            if landmark is None:
+                p0 = perception.back_project(det.u, det.v, det.depth, image.K, T)
+                single = float(np.linalg.norm(p0 - top))
+                landmark = LandmarkFilter(p0)
+            else:
+                landmark.update(det, image.K, T)
+            errors.append(float(np.linalg.norm(landmark.p - top)))
+    return single, errors
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args()
+    with PandaModel() as model:
+        runs = [joint_filter_errors(model, args.seconds, seed) for seed in range(args.seeds)]
+        print(f"Joint state at sigma = {SIGMA_Q * 1e3:.0f} mrad, {args.seeds} seeded runs "
+              f"of {args.seconds} s (median over runs)")
+        print(f"  {'estimator':36s} {'q RMS [mrad]':>13s} {'dq RMS [rad/s]':>15s}")
+        medians = {name: np.median([r[name] for r in runs], axis=0) for name in runs[0]}
+        for name, (e_q, e_dq) in medians.items():
+            print(f"  {name:36s} {1e3 * e_q:13.3f} {e_dq:15.4f}")
+        raw_q, raw_dq = medians["raw readings / finite differences"]
+        ours_q, ours_dq = medians["model-based KF (pandalab)"]
+        print(f"  improvement over raw: q {raw_q / ours_q:.1f}x (target >= 5), "
+              f"dq {raw_dq / ours_dq:.0f}x (target >= 10)")
+
+        print("\nObject position with 1 cm depth noise and 1 mrad joint noise [mm]")
+        print(f"  {'seed':>4s} {'1 detection':>12s} {'EKF after 5':>12s} {'after 20':>9s}")
+        for seed in range(args.seeds):
+            single, errors = object_errors(model, seed)
+            print(f"  {seed:4d} {1e3 * single:12.2f} {1e3 * errors[4]:12.2f} "
+                  f"{1e3 * errors[-1]:9.2f}")
+        print("  target: <= 5 mm after <= 20 detections")
+
+
+if __name__ == "__main__":
+    main()
