@@ -3,8 +3,21 @@
 The library behind the executable course; each module is one chapter section.
 """
 
-from pandalab.errors import IKError, PandalabError, PlanningError, SimulationClosedError
+from pandalab.errors import (
+    CheckpointError,
+    IKError,
+    PandalabError,
+    PlanningError,
+    SimulationClosedError,
+)
 
 __version__ = "0.1.0"
 
-__all__ = ["IKError", "PandalabError", "PlanningError", "SimulationClosedError", "__version__"]
+__all__ = [
+    "CheckpointError",
+    "IKError",
+    "PandalabError",
+    "PlanningError",
+    "SimulationClosedError",
+    "__version__",
+]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 
 class PandalabError(Exception):
     """Base class of every pandalab error."""
@@ -34,3 +37,19 @@ class PlanningError(PandalabError):
         self.reason = reason
         self.iterations = iterations
         self.closest = closest
+
+
+class CheckpointError(PandalabError, ValueError):
+    """A checkpoint file could not be used; says which file, what was expected and found.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+    expected, found : str
+    """
+
+    def __init__(self, path: os.PathLike | str, expected: str, found: str):
+        super().__init__(f"checkpoint {os.fspath(path)!r}: expected {expected}, found {found}")
+        self.path = Path(path)
+        self.expected = expected
+        self.found = found

@@ -1,0 +1,900 @@
+r"""Learned dynamics: networks for :math:`\hat G` and :math:`\hat M`, and :math:`\hat C` from them.
+
+Both networks see a joint angle through :math:`[\sin q, \cos q]`: every
+rigid-body quantity of a revolute chain is a polynomial in the sines and cosines
+of the joint angles, so these features make the target a smooth low-order
+function and keep the model :math:`2\pi`-periodic, as the physics is (a raw
+angle would make :math:`q` and :math:`q + 2\pi` look far apart and leave the
+network to learn the trigonometry itself).
+
+Gravity (:class:`GravityNet`). The default ``structure="potential"`` learns the
+potential energy and differentiates it, as Deep Lagrangian Networks do,
+
+.. math:: \hat G(q) = s\, \frac{\partial \hat V(q)}{\partial q}, \qquad
+          \hat V = \mathrm{MLP}([\sin q, \cos q]),
+
+so :math:`\hat G` is a conservative field by construction: one scalar function to
+learn instead of seven. ``structure="direct"`` is the plain MLP
+:math:`\hat G = o + s \odot \mathrm{MLP}(\cdot) \in \mathbb{R}^7` with a per-joint
+offset and scale; on 2000 noisy samples it is about ten times less accurate
+(``benchmarks/bench_learning.py``).
+
+Mass matrix (:class:`MassNet`). Symmetric positive definite by construction
+(Lutter et al., *Deep Lagrangian Networks*, ICLR 2019): a network outputs a
+lower-triangular :math:`L(q)` whose diagonal goes through a softplus plus an
+offset, and
+
+.. math:: \hat M(q) = D\, L(q)^\top L(q)\, D + \epsilon I \quad (\texttt{"chain"}), \qquad
+          \hat M(q) = D\, L(q) L(q)^\top D + \epsilon I \quad (\texttt{"dense"}),
+
+with :math:`D = \mathrm{diag}(\sqrt{\overline{M_{jj}}})` from the training data
+(the diagonal spans 0.007 to 2.3 kg m^2). The default ``"chain"`` uses the
+factorisation :math:`M = L^\top L` of Featherstone's LTL algorithm, in which
+column :math:`j` of :math:`L` depends only on the joints beyond :math:`j` for any
+serial chain; one small network per column sees only those joints. ``"dense"`` is
+the original DeLaN: one MLP of all joints for the whole of :math:`L`.
+
+Coriolis (:func:`christoffel_from_mass`, :func:`coriolis_from_mass`): the
+Christoffel symbols of the first kind of :math:`\hat M`, from its exact derivative
+(forward-mode differentiation through the network), so
+:math:`\dot{\hat M} - 2\hat C` is skew-symmetric.
+
+Everything is float64. float32 steps about 1.8 times faster here, which within a
+fixed training time bought nothing that matters (0.40 % against 0.48 % gravity
+error at 55 s); float64 keeps the derivatives behind :math:`\hat C` exact to
+1e-12 and hands numpy its own precision.
+
+These networks are small: one torch thread trains them as fast as two on an idle
+2-core machine, and several times faster when anything else is running, so call
+``torch.set_num_threads(1)`` before training (the library leaves that global alone).
+With the defaults, 2000 gravity samples train in about 45 s and 1000 mass
+matrices in about 2 min on one core; ``time_budget_s`` caps either.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from pandalab import robot
+from pandalab._checks import as_joint_vector, as_vector
+from pandalab.dynamics import Q_TOLERANCE
+from pandalab.errors import CheckpointError
+from pandalab.learning.data import GravityDataset, MassDataset
+
+N = robot.N_JOINTS
+DTYPE = torch.float64
+CHECKPOINT_VERSION = 1
+"""Version of the checkpoint layout written by :func:`save_checkpoint`."""
+
+_ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU}
+_DIAG_OFFSET = 1e-3          # floor of L's diagonal, normalised units: keeps L invertible
+_SCALE_FLOOR = 1e-3          # per-joint output scale floor, relative to the largest
+
+
+# --------------------------------------------------------------------------- #
+# Networks
+# --------------------------------------------------------------------------- #
+def features(q: Tensor) -> Tensor:
+    r"""Periodic input features :math:`[\sin q, \cos q]`, shape (B, 14) for q of shape (B, 7)."""
+    return torch.cat([torch.sin(q), torch.cos(q)], dim=-1)
+
+
+def _check_hidden(hidden) -> tuple[int, ...]:
+    hidden = tuple(int(h) for h in hidden)
+    if not hidden or min(hidden) < 1:
+        raise ValueError(f"hidden must be a non-empty sequence of positive sizes, got {hidden}")
+    return hidden
+
+
+def _check_choice(name: str, value: str, allowed) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
+    return value
+
+
+def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for h in hidden:
+        layers += [nn.Linear(n_in, h, dtype=DTYPE), _ACTIVATIONS[activation]()]
+        n_in = h
+    layers.append(nn.Linear(n_in, n_out, dtype=DTYPE))
+    return nn.Sequential(*layers)
+
+
+def _softplus(x: Tensor) -> Tensor:
+    """log(1 + e^x) without torch's linear cut-off above 20: its derivative is sigmoid(x)."""
+    return torch.logaddexp(x, torch.zeros_like(x))
+
+
+# Forward-mode derivatives by hand. torch.func.jacfwd gives the same numbers
+# (tests check it) but costs about 5 ms per query in eager mode against 0.3 ms
+# here, and a controller asks for C at every step.  Tangents carry one extra
+# axis of size K (the directions) just before the feature axis.
+def _features_jvp(q: Tensor) -> Tensor:
+    """d features / dq_k for every k, shape (B, 7, 14)."""
+    return torch.cat([torch.diag_embed(torch.cos(q)), torch.diag_embed(-torch.sin(q))], dim=-1)
+
+
+def _activation_jvp(act: nn.Module, x: Tensor, dx: Tensor) -> tuple[Tensor, Tensor]:
+    if isinstance(act, nn.Tanh):
+        y = torch.tanh(x)
+        return y, (1 - y * y).unsqueeze(-2) * dx
+    s = torch.sigmoid(x)                                   # SiLU: x s(x)
+    return x * s, (s * (1 + x * (1 - s))).unsqueeze(-2) * dx
+
+
+def _mlp_jvp(mlp: nn.Sequential, x: Tensor, dx: Tensor) -> tuple[Tensor, Tensor]:
+    for layer in mlp:
+        if isinstance(layer, nn.Linear):
+            x, dx = layer(x), dx @ layer.weight.T
+        else:
+            x, dx = _activation_jvp(layer, x, dx)
+    return x, dx
+
+
+class GravityNet(nn.Module):
+    r"""Learned gravity torque :math:`\hat G(q)`.
+
+    .. math:: \hat G = s \odot \frac{\partial \hat V}{\partial q} \;(\texttt{"potential"}),
+              \qquad \hat G = o + s \odot \mathrm{MLP}([\sin q, \cos q]) \;(\texttt{"direct"})
+
+    Parameters
+    ----------
+    hidden : sequence of int
+        Hidden layer sizes of the MLP.
+    activation : {"tanh", "silu"}
+        Smooth activations only: :math:`\hat G` is a derivative of the MLP in the
+        potential structure.
+    structure : {"potential", "direct"}
+        Learn the potential energy and differentiate it, or learn :math:`G` itself.
+
+    Attributes
+    ----------
+    offset, scale : Tensor, shape (7,)
+        Output offset and scale [N m], set from the training labels by
+        :func:`train_gravity` and saved with the weights (buffers). In the
+        potential structure the offset is zero and the scale the same for every
+        joint: a per-joint factor would make the field non-conservative.
+
+    Examples
+    --------
+    >>> net = GravityNet(hidden=(16,))
+    >>> net(torch.zeros(3, 7, dtype=DTYPE)).shape
+    torch.Size([3, 7])
+    """
+
+    output_shape = (N,)
+
+    def __init__(self, hidden=(64, 64), activation: str = "tanh",
+                 structure: str = "potential"):
+        super().__init__()
+        self.hidden = _check_hidden(hidden)
+        self.activation = _check_choice("activation", activation, _ACTIVATIONS)
+        self.structure = _check_choice("structure", structure, ("potential", "direct"))
+        n_out = 1 if structure == "potential" else N
+        self.mlp = _mlp(2 * N, self.hidden, n_out, activation)
+        self.register_buffer("offset", torch.zeros(N, dtype=DTYPE))
+        self.register_buffer("scale", torch.ones(N, dtype=DTYPE))
+
+    @property
+    def hparams(self) -> dict:
+        """Constructor arguments as plain types (what a checkpoint stores)."""
+        return {"hidden": list(self.hidden), "activation": self.activation,
+                "structure": self.structure}
+
+    def energy(self, q: Tensor) -> Tensor:
+        r"""Learned potential energy :math:`s\,\hat V(q)` [J] up to a constant, shape (B,)."""
+        if self.structure != "potential":
+            raise ValueError("energy() needs structure='potential', this net is 'direct'")
+        return self.scale[0] * self.mlp(features(q))[:, 0]
+
+    def forward(self, q: Tensor) -> Tensor:
+        """Gravity torque [N m], shape (B, 7), for joint angles q of shape (B, 7) [rad]."""
+        if self.structure == "direct":
+            return self.offset + self.scale * self.mlp(features(q))
+        # The torque is a derivative even at evaluation time: build the graph
+        # locally, and keep it (create_graph) only when the caller differentiates.
+        keep_graph = torch.is_grad_enabled()
+        with torch.enable_grad():
+            if not q.requires_grad:
+                q = q.detach().requires_grad_(True)
+            V = self.mlp(features(q)).sum()
+            (dV,) = torch.autograd.grad(V, q, create_graph=keep_graph)
+        return self.scale * dV
+
+
+class _ColumnMLPs(nn.Module):
+    """Seven independent MLPs evaluated as one batched matmul per layer.
+
+    Network j sees the features of joints j+1..7 only (the others are masked to
+    zero) and outputs the seven entries of column j of L (rows above the
+    diagonal are discarded).
+    """
+
+    def __init__(self, hidden: tuple[int, ...], activation: str):
+        super().__init__()
+        sizes = (2 * N, *hidden, N)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(n_in)        # nn.Linear's default initialisation
+            self.weights.append(nn.Parameter(
+                torch.empty(N, n_in, n_out, dtype=DTYPE).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(
+                torch.empty(N, 1, n_out, dtype=DTYPE).uniform_(-bound, bound)))
+        self.act = _ACTIVATIONS[activation]()
+        distal = torch.triu(torch.ones(N, N, dtype=DTYPE), diagonal=1)   # [j, k]: k > j
+        self.register_buffer("input_mask", torch.cat([distal, distal], dim=1), persistent=False)
+
+    def forward(self, phi: Tensor) -> Tensor:
+        h = phi[None] * self.input_mask[:, None, :]          # (7 columns, B, 14)
+        for layer, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.baddbmm(b, h, W)
+            if layer < len(self.weights) - 1:
+                h = self.act(h)
+        return h.permute(1, 2, 0)                            # (B, row i, column j)
+
+    def jvp(self, phi: Tensor, dphi: Tensor) -> tuple[Tensor, Tensor]:
+        """Output and its derivative along each direction of ``dphi`` (B, K, 14)."""
+        B, K = dphi.shape[:2]
+        h = phi[None] * self.input_mask[:, None, :]
+        dh = dphi[None] * self.input_mask[:, None, None, :]  # (7, B, K, 14)
+        for layer, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.baddbmm(b, h, W)
+            dh = (dh.reshape(N, B * K, -1) @ W).reshape(N, B, K, -1)
+            if layer < len(self.weights) - 1:
+                h, dh = _activation_jvp(self.act, h, dh)
+        return h.permute(1, 2, 0), dh.permute(1, 2, 3, 0)    # (B, i, j), (B, K, i, j)
+
+
+class MassNet(nn.Module):
+    r"""Learned joint-space inertia :math:`\hat M(q)`, symmetric positive definite.
+
+    .. math:: \hat M = D L^\top L D + \epsilon I \;(\texttt{"chain"}), \qquad
+              \hat M = D L L^\top D + \epsilon I \;(\texttt{"dense"}), \qquad
+              L_{jj} = \mathrm{softplus}(\cdot) + 10^{-3}
+
+    Parameters
+    ----------
+    hidden : sequence of int
+        Hidden layer sizes (of each column's network for ``"chain"``).
+    activation : {"tanh", "silu"}
+    structure : {"chain", "dense"}
+        ``"chain"``: column :math:`j` of :math:`L` from joints :math:`j+1..7`
+        (see the module docstring); ``"dense"``: one MLP of all joints.
+    eps : float
+        Floor on the eigenvalues [kg m^2]: positive definite even if :math:`L` is
+        numerically singular. The Panda's smallest eigenvalue is about 4e-3.
+
+    Attributes
+    ----------
+    scale : Tensor, shape (7,)
+        :math:`D`'s diagonal [kg^(1/2) m], from the training data (a buffer).
+
+    Examples
+    --------
+    >>> M = MassNet(hidden=(16,))(torch.zeros(2, 7, dtype=DTYPE))
+    >>> M.shape, bool((torch.linalg.eigvalsh(M) > 0).all())
+    (torch.Size([2, 7, 7]), True)
+    """
+
+    output_shape = (N, N)
+
+    def __init__(self, hidden=(64, 64), activation: str = "tanh",
+                 structure: str = "chain", eps: float = 1e-6):
+        super().__init__()
+        self.hidden = _check_hidden(hidden)
+        self.activation = _check_choice("activation", activation, _ACTIVATIONS)
+        self.structure = _check_choice("structure", structure, ("chain", "dense"))
+        if not (math.isfinite(eps) and eps > 0):
+            raise ValueError(f"eps = {eps} is outside (0, inf)")
+        self.eps = float(eps)
+        if structure == "chain":
+            self.net = _ColumnMLPs(self.hidden, activation)
+        else:
+            self.net = _mlp(2 * N, self.hidden, N * N, activation)   # upper triangle unused
+        self.register_buffer("scale", torch.ones(N, dtype=DTYPE))
+        constant = dict(persistent=False)                     # not part of a checkpoint
+        self.register_buffer("_strict_lower", torch.tril(torch.ones(N, N, dtype=DTYPE), -1),
+                             **constant)
+        self.register_buffer("_eye", torch.eye(N, dtype=DTYPE), **constant)
+
+    @property
+    def hparams(self) -> dict:
+        """Constructor arguments as plain types (what a checkpoint stores)."""
+        return {"hidden": list(self.hidden), "activation": self.activation,
+                "structure": self.structure, "eps": self.eps}
+
+    def cholesky_factor(self, q: Tensor) -> Tensor:
+        """Lower-triangular :math:`L(q)` with a positive diagonal, shape (B, 7, 7)."""
+        raw = self.net(features(q)).reshape(-1, N, N)
+        diag = _softplus(torch.diagonal(raw, dim1=-2, dim2=-1)) + _DIAG_OFFSET
+        # Masks rather than index assignment: stays usable under torch.func.vmap.
+        return raw * self._strict_lower + torch.diag_embed(diag)
+
+    def _factor(self, L: Tensor) -> Tensor:
+        """The factor A with M = A^T A (chain: L D) or M = A A^T (dense: D L)."""
+        return L * self.scale if self.structure == "chain" else self.scale[:, None] * L
+
+    def _product(self, A: Tensor, B: Tensor) -> Tensor:
+        """A^T B (chain) or A B^T (dense)."""
+        if self.structure == "chain":
+            return A.transpose(-1, -2) @ B
+        return A @ B.transpose(-1, -2)
+
+    def _mass(self, A: Tensor) -> Tensor:
+        P = self._product(A, A)
+        # A^T A is symmetric in exact arithmetic only: average to make it so in floats.
+        return 0.5 * (P + P.transpose(-1, -2)) + self.eps * self._eye
+
+    def forward(self, q: Tensor) -> Tensor:
+        """Mass matrix [kg m^2], shape (B, 7, 7), for q of shape (B, 7) [rad]."""
+        return self._mass(self._factor(self.cholesky_factor(q)))
+
+    def mass_and_jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        r""":math:`\hat M(q)` (B, 7, 7) and :math:`\partial \hat M_{ij}/\partial q_k` (B, 7, 7, 7).
+
+        Forward-mode differentiation written out layer by layer (see
+        :func:`mass_jacobian`).
+        """
+        phi, dphi = features(q), _features_jvp(q)
+        if self.structure == "chain":
+            raw, draw = self.net.jvp(phi, dphi)
+        else:
+            raw, draw = _mlp_jvp(self.net, phi, dphi)
+            raw, draw = raw.reshape(-1, N, N), draw.reshape(*draw.shape[:2], N, N)
+        diag = torch.diagonal(raw, dim1=-2, dim2=-1)
+        ddiag = torch.diagonal(draw, dim1=-2, dim2=-1)
+        L = raw * self._strict_lower + torch.diag_embed(_softplus(diag) + _DIAG_OFFSET)
+        dL = draw * self._strict_lower + torch.diag_embed(torch.sigmoid(diag)[:, None] * ddiag)
+        A, dA = self._factor(L), self._factor(dL)
+        half = self._product(dA, A[:, None])                 # dM = half + half^T
+        dM = half + half.transpose(-1, -2)
+        return self._mass(A), dM.permute(0, 2, 3, 1)
+
+
+# --------------------------------------------------------------------------- #
+# Coriolis from the learned mass matrix
+# --------------------------------------------------------------------------- #
+def mass_jacobian(mass_net: MassNet, q: Tensor) -> Tensor:
+    r""":math:`\partial \hat M_{ij} / \partial q_k`, shape (B, 7, 7, 7), exact.
+
+    Forward-mode differentiation propagated by hand through the network
+    (:meth:`MassNet.mass_and_jacobian`): the numbers of
+    ``torch.func.vmap(torch.func.jacfwd(...))`` at a tenth of the cost.
+    """
+    return mass_net.mass_and_jacobian(q)[1]
+
+
+def christoffel_from_mass(mass_net: MassNet, q: Tensor) -> Tensor:
+    r"""Christoffel symbols of the first kind of :math:`\hat M`, shape (B, 7, 7, 7).
+
+    .. math:: \Gamma_{ijk} = \tfrac12 \left( \frac{\partial M_{ij}}{\partial q_k}
+              + \frac{\partial M_{ik}}{\partial q_j} - \frac{\partial M_{jk}}{\partial q_i} \right)
+
+    Symmetric in :math:`j, k`; ``C = Gamma @ dq``.
+    """
+    return _christoffel(mass_jacobian(mass_net, q))
+
+
+def _christoffel(dM: Tensor) -> Tensor:
+    """Gamma from dM[b, i, j, k] = dM_ij/dq_k."""
+    # dM[b, i, k, j] and dM[b, j, k, i], indexed [b, i, j, k]:
+    return 0.5 * (dM + dM.transpose(-1, -2) - dM.permute(0, 3, 1, 2))
+
+
+def coriolis_from_mass(mass_net: MassNet, q: Tensor, dq: Tensor) -> Tensor:
+    r"""Coriolis matrix :math:`C_{ij} = \sum_k \Gamma_{ijk} \dot q_k` of :math:`\hat M`, (B, 7, 7).
+
+    Examples
+    --------
+    >>> net = MassNet(hidden=(8,))
+    >>> coriolis_from_mass(net, torch.zeros(1, 7, dtype=DTYPE),
+    ...                    torch.ones(1, 7, dtype=DTYPE)).shape
+    torch.Size([1, 7, 7])
+    """
+    return torch.einsum("bijk,bk->bij", christoffel_from_mass(mass_net, q), dq)
+
+
+def coriolis_vector(mass_net: MassNet, q: Tensor, dq: Tensor) -> Tensor:
+    r"""Velocity torque :math:`\hat C(q, \dot q)\,\dot q` [N m], shape (B, 7)."""
+    return torch.einsum("bij,bj->bi", coriolis_from_mass(mass_net, q, dq), dq)
+
+
+# --------------------------------------------------------------------------- #
+# Training
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class TrainingReport:
+    """What happened during :func:`train_gravity` or :func:`train_mass`.
+
+    Losses are in the normalised units of the training loss (dimensionless),
+    one entry per epoch: Adam epochs first, then L-BFGS epochs.
+    """
+
+    train_loss: tuple[float, ...]
+    val_loss: tuple[float, ...]
+    best_epoch: int            # index into the histories of the weights returned
+    best_val_loss: float
+    adam_epochs: int           # epochs run by Adam; the rest of the history is L-BFGS
+    wall_time_s: float         # [s]
+    stopped_early: bool        # patience or the time budget ended a phase early
+    stop_reason: str           # what ended the last phase: "epochs", "patience", "time budget"
+    val_index: np.ndarray      # the samples kept out of training, indices into the dataset
+
+
+@dataclass
+class _Fit:
+    """Training state shared by the two phases."""
+
+    net: nn.Module
+    loss: Callable[[Tensor, Tensor], Tensor]
+    train: tuple[Tensor, Tensor]
+    val: tuple[Tensor, Tensor]
+    patience: int
+    deadline: float
+    bar: tqdm
+    train_loss: list[float]
+    val_loss: list[float]
+    best: tuple[float, int, dict]
+    reasons: list[str]
+    phase_start: int = 0       # patience counts from here or the best epoch, the later
+
+    def start_phase(self) -> None:
+        self.phase_start = len(self.val_loss)
+
+    def val_value(self) -> float:
+        with torch.no_grad():
+            return float(self.loss(self.net(self.val[0]), self.val[1]))
+
+    def record(self, train_value: float) -> bool:
+        """Log an epoch; True when the phase must stop (patience or time budget)."""
+        value = self.val_value()
+        self.train_loss.append(train_value)
+        self.val_loss.append(value)
+        epoch = len(self.val_loss) - 1
+        if value < self.best[0]:
+            self.best = (value, epoch, {k: v.clone() for k, v in self.net.state_dict().items()})
+        self.bar.update(1)
+        self.bar.set_postfix(train=f"{train_value:.3g}", val=f"{value:.3g}")
+        if epoch - max(self.best[1], self.phase_start) >= self.patience:
+            self.reasons.append("patience")
+        elif time.perf_counter() > self.deadline:
+            self.reasons.append("time budget")
+        else:
+            return False
+        return True
+
+
+def _adam_phase(fit: _Fit, epochs: int, lr: float, batch_size: int | None,
+                generator: torch.Generator) -> None:
+    opt = torch.optim.Adam(fit.net.parameters(), lr=lr)
+    X, Y = fit.train
+    n = len(X)
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=generator) if batch_size else torch.arange(n)
+        total = 0.0
+        for start in range(0, n, batch_size or n):
+            idx = order[start:start + (batch_size or n)]
+            opt.zero_grad()
+            value = fit.loss(fit.net(X[idx]), Y[idx])
+            value.backward()
+            opt.step()
+            total += float(value.detach()) * len(idx)
+        if fit.record(total / n):
+            return
+    fit.reasons.append("epochs")
+
+
+def _lbfgs_phase(fit: _Fit, epochs: int, iterations: int) -> None:
+    # Start the polish from the best weights Adam found, full batch.
+    fit.net.load_state_dict(fit.best[2])
+    fit.start_phase()
+    opt = torch.optim.LBFGS(fit.net.parameters(), lr=1.0, max_iter=iterations,
+                            history_size=50, line_search_fn="strong_wolfe",
+                            tolerance_grad=0.0, tolerance_change=0.0)
+    X, Y = fit.train
+
+    def closure() -> Tensor:
+        opt.zero_grad()
+        value = fit.loss(fit.net(X), Y)
+        value.backward()
+        return value
+
+    for _ in range(epochs):
+        if fit.record(float(opt.step(closure).detach())):
+            break
+    else:
+        fit.reasons.append("epochs")
+
+
+def _split(n: int, val_fraction: float, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    if not 0 < val_fraction < 1:
+        raise ValueError(f"val_fraction = {val_fraction} is outside (0, 1)")
+    n_val = round(n * val_fraction)
+    if n_val < 1 or n_val > n - 1:
+        raise ValueError(f"val_fraction = {val_fraction} leaves {n_val} of {n} samples "
+                         f"for validation; need at least one in each split")
+    order = torch.randperm(n, generator=generator)
+    return order[n_val:], order[:n_val]
+
+
+def _check_training(epochs: int, lbfgs_epochs: int, patience: int, lr: float,
+                    batch_size: int | None, time_budget_s: float | None) -> None:
+    for name, value in (("epochs", epochs), ("lbfgs_epochs", lbfgs_epochs)):
+        if value < 0:
+            raise ValueError(f"{name} = {value} is outside [0, inf)")
+    if epochs + lbfgs_epochs < 1:
+        raise ValueError("epochs + lbfgs_epochs must be at least 1, got 0")
+    if patience < 1:
+        raise ValueError(f"patience = {patience} is outside [1, inf)")
+    if not (math.isfinite(lr) and lr > 0):
+        raise ValueError(f"lr = {lr} is outside (0, inf)")
+    if batch_size is not None and batch_size < 1:
+        raise ValueError(f"batch_size = {batch_size} is outside [1, inf) (or None: full batch)")
+    if time_budget_s is not None and not time_budget_s > 0:
+        raise ValueError(f"time_budget_s = {time_budget_s} is outside (0, inf) (or None)")
+
+
+def _train(net: nn.Module, loss: Callable[[Tensor, Tensor], Tensor],
+           data: tuple[Tensor, Tensor], split: tuple[Tensor, Tensor], generator: torch.Generator,
+           *, epochs: int, lbfgs_epochs: int, lbfgs_iterations: int, patience: int, lr: float,
+           batch_size: int | None, progress: bool, time_budget_s: float | None,
+           ) -> TrainingReport:
+    """Adam, then an L-BFGS polish, each with early stopping; returns the best weights."""
+    start = time.perf_counter()
+    X, Y = data
+    train_idx, val_idx = split
+    deadline = start + (time_budget_s if time_budget_s is not None else math.inf)
+    with tqdm(total=epochs + lbfgs_epochs, desc=type(net).__name__, disable=not progress,
+              leave=False) as bar:
+        fit = _Fit(net, loss, (X[train_idx], Y[train_idx]), (X[val_idx], Y[val_idx]),
+                   patience, deadline, bar, [], [], (math.inf, -1, net.state_dict()), [])
+        if epochs:
+            _adam_phase(fit, epochs, lr, batch_size, generator)
+        adam_epochs = len(fit.val_loss)
+        if lbfgs_epochs and time.perf_counter() < deadline:
+            _lbfgs_phase(fit, lbfgs_epochs, lbfgs_iterations)
+    net.load_state_dict(fit.best[2])
+    return TrainingReport(
+        train_loss=tuple(fit.train_loss), val_loss=tuple(fit.val_loss),
+        best_epoch=fit.best[1], best_val_loss=fit.best[0], adam_epochs=adam_epochs,
+        wall_time_s=time.perf_counter() - start,
+        stopped_early=any(r != "epochs" for r in fit.reasons),
+        stop_reason=fit.reasons[-1] if fit.reasons else "epochs",
+        val_index=val_idx.numpy())
+
+
+def interval_loss(G_hat: Tensor, tau: Tensor, band: Tensor) -> Tensor:
+    r"""Squared hinge outside the friction band, averaged over samples and joints.
+
+    .. math:: \ell = \overline{\max(0,\ |\hat G - \tau| - b)^2}
+
+    Zero wherever the prediction lies in :math:`[\tau - b, \tau + b]`: at rest
+    under dry friction the true :math:`G` can be anywhere in that interval.
+    """
+    return torch.relu((G_hat - tau).abs() - band).square().mean()
+
+
+def train_gravity(ds: GravityDataset, *, seed: int = 0, hidden=(64, 64),
+                  activation: str = "tanh", structure: str = "potential",
+                  epochs: int = 200, lbfgs_epochs: int = 300, val_fraction: float = 0.2,
+                  patience: int = 30, lr: float = 3e-3, batch_size: int | None = None,
+                  progress: bool = True, loss: str = "mse",
+                  time_budget_s: float | None = None) -> tuple[GravityNet, TrainingReport]:
+    r"""Fit a :class:`GravityNet` to rest samples.
+
+    .. math:: \ell_\text{mse} = \overline{\left((\hat G(q) - \tau) / \sigma\right)^2}, \qquad
+              \ell_\text{interval} = \overline{\max(0, |\hat G - \tau| - b)^2} / \sigma^2
+
+    with :math:`\sigma` the RMS of the training labels over all joints (so every
+    joint counts in N m, like the error we care about). A share ``val_fraction``
+    of the samples, drawn with ``seed``, is kept out of training; ``epochs`` of
+    Adam (full batch unless ``batch_size``) are followed by ``lbfgs_epochs`` of
+    full-batch L-BFGS (10 iterations each). Each phase stops when the validation
+    loss has not improved for ``patience`` epochs; the weights with the best
+    validation loss are returned.
+
+    Parameters
+    ----------
+    ds : GravityDataset
+    seed : int
+        Seeds the weights, the split and the mini-batches; the caller's global
+        torch random state is left as it was.
+    hidden, activation, structure
+        Passed to :class:`GravityNet`.
+    loss : {"mse", "interval"}
+        ``"interval"`` needs ``ds.band`` (dry friction: see :func:`interval_loss`).
+    time_budget_s : float, optional
+        Wall-clock limit for the whole run [s].
+    progress : bool
+        Show a tqdm progress bar.
+
+    Returns
+    -------
+    (GravityNet, TrainingReport)
+
+    Raises
+    ------
+    ValueError
+        ``loss="interval"`` without ``ds.band``, or an argument out of range.
+    """
+    _check_choice("loss", loss, ("mse", "interval"))
+    if loss == "interval" and ds.band is None:
+        raise ValueError("loss='interval' needs ds.band (the friction half-width), "
+                         "but this GravityDataset has band=None")
+    _check_training(epochs, lbfgs_epochs, patience, lr, batch_size, time_budget_s)
+    q = torch.as_tensor(np.asarray(ds.q), dtype=DTYPE)
+    tau = torch.as_tensor(np.asarray(ds.tau), dtype=DTYPE)
+    band = torch.as_tensor(np.asarray(ds.band if ds.band is not None else np.zeros_like(ds.tau)),
+                           dtype=DTYPE)
+    generator = torch.Generator().manual_seed(seed)
+    train_idx, val_idx = _split(len(ds), val_fraction, generator)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = GravityNet(hidden, activation, structure)
+    sigma = _set_gravity_scales(net, tau[train_idx])
+
+    def objective(G_hat: Tensor, target: Tensor) -> Tensor:
+        if loss == "mse":
+            return ((G_hat - target[:, :N]) / sigma).square().mean()
+        return interval_loss(G_hat, target[:, :N], target[:, N:]) / sigma**2
+
+    report = _train(net, objective, (q, torch.cat([tau, band], dim=1)), (train_idx, val_idx),
+                    generator, epochs=epochs, lbfgs_epochs=lbfgs_epochs, lbfgs_iterations=10,
+                    patience=patience, lr=lr, batch_size=batch_size, progress=progress,
+                    time_budget_s=time_budget_s)
+    return net, report
+
+
+def _set_gravity_scales(net: GravityNet, tau: Tensor) -> Tensor:
+    """Set the output buffers from training labels; return their RMS over all joints."""
+    sigma = tau.square().mean().sqrt()
+    with torch.no_grad():
+        if net.structure == "potential":
+            net.scale.fill_(float(sigma))
+        else:
+            std = tau.std(dim=0)
+            net.offset.copy_(tau.mean(dim=0))
+            # Joint 1 carries no gravity, only noise: do not blow its noise up to unit size.
+            net.scale.copy_(torch.clamp(std, min=_SCALE_FLOOR * float(std.max())))
+    return sigma
+
+
+def train_mass(ds: MassDataset, *, seed: int = 0, hidden=(64, 64), activation: str = "tanh",
+               structure: str = "chain", eps: float = 1e-6, epochs: int = 200,
+               lbfgs_epochs: int = 300, val_fraction: float = 0.2, patience: int = 30,
+               lr: float = 3e-3, batch_size: int | None = None, progress: bool = True,
+               time_budget_s: float | None = None) -> tuple[MassNet, TrainingReport]:
+    r"""Fit a :class:`MassNet` to estimated mass matrices.
+
+    .. math:: \ell = \overline{\lVert D^{-1} (\hat M(q) - M) D^{-1} \rVert_F^2}
+
+    The Frobenius error in the units of :math:`D` (the per-joint scale
+    :math:`\sqrt{\overline{M_{jj}}}` of the training data): without it the
+    shoulder's 2 kg m^2 entries drown the wrist's 0.007 kg m^2, which the plain
+    Frobenius loss then learns with errors near 100%.
+    The split, phases, early stopping and the remaining arguments are those of
+    :func:`train_gravity`; ``hidden``, ``activation``, ``structure`` and ``eps``
+    go to :class:`MassNet`.
+
+    Returns
+    -------
+    (MassNet, TrainingReport)
+    """
+    _check_training(epochs, lbfgs_epochs, patience, lr, batch_size, time_budget_s)
+    q = torch.as_tensor(np.asarray(ds.q), dtype=DTYPE)
+    M = torch.as_tensor(np.asarray(ds.M), dtype=DTYPE)
+    generator = torch.Generator().manual_seed(seed)
+    train_idx, val_idx = _split(len(ds), val_fraction, generator)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = MassNet(hidden, activation, structure, eps)
+    diag = torch.diagonal(M[train_idx], dim1=-2, dim2=-1)
+    with torch.no_grad():
+        net.scale.copy_(diag.clamp(min=0).mean(dim=0).sqrt())
+    weight = 1.0 / (net.scale[:, None] * net.scale[None, :])
+
+    def objective(M_hat: Tensor, target: Tensor) -> Tensor:
+        return ((M_hat - target) * weight).square().sum(dim=(-2, -1)).mean()
+
+    report = _train(net, objective, (q, M), (train_idx, val_idx), generator,
+                    epochs=epochs, lbfgs_epochs=lbfgs_epochs, lbfgs_iterations=10,
+                    patience=patience, lr=lr, batch_size=batch_size, progress=progress,
+                    time_budget_s=time_budget_s)
+    return net, report
+
+
+# --------------------------------------------------------------------------- #
+# numpy wrapper: the PandaModel interface
+# --------------------------------------------------------------------------- #
+class LearnedModel:
+    r"""The learned networks behind :class:`~pandalab.dynamics.PandaModel`'s interface.
+
+    Same method names, arguments, shapes and units, numpy in and out, so that a
+    controller can take either. Inputs are validated as ``PandaModel`` does
+    (``q`` inside the joint limits widened by ``Q_TOLERANCE``).
+
+    Parameters
+    ----------
+    gravity_net : GravityNet, optional
+    mass_net : MassNet, optional
+        Either may be None; the methods that need it then raise RuntimeError.
+
+    Examples
+    --------
+    >>> model = LearnedModel(mass_net=MassNet(hidden=(8,)))
+    >>> model.mass_matrix(robot.Q_READY).shape
+    (7, 7)
+    """
+
+    def __init__(self, gravity_net: GravityNet | None = None, mass_net: MassNet | None = None):
+        self.gravity_net = gravity_net
+        self.mass_net = mass_net
+        self.limits = robot.joint_limits()
+
+    def _q(self, q) -> Tensor:
+        q = as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad",
+                            tol=Q_TOLERANCE)
+        return torch.as_tensor(q, dtype=DTYPE)[None]
+
+    @staticmethod
+    def _v(x, name: str) -> Tensor:
+        return torch.as_tensor(as_vector(x, name, N), dtype=DTYPE)[None]
+
+    def _need(self, which: str) -> nn.Module:
+        net = getattr(self, which)
+        if net is None:
+            raise RuntimeError(f"this LearnedModel has no {which}: pass "
+                               f"LearnedModel({which}=...) to use this method")
+        return net
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        r"""Gravity torque :math:`\hat G(q)` [N m], shape (7,)."""
+        net = self._need("gravity_net")
+        with torch.no_grad():
+            return net(self._q(q))[0].numpy()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        r"""Joint-space inertia :math:`\hat M(q)` [kg m^2], shape (7, 7), SPD."""
+        net = self._need("mass_net")
+        with torch.no_grad():
+            return net(self._q(q))[0].numpy()
+
+    def christoffel(self, q: np.ndarray) -> np.ndarray:
+        r"""Christoffel symbols :math:`\Gamma_{ijk}` of :math:`\hat M`, shape (7, 7, 7)."""
+        net = self._need("mass_net")
+        with torch.no_grad():
+            return christoffel_from_mass(net, self._q(q))[0].numpy()
+
+    def _mass_and_coriolis(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
+        """M-hat and C-hat from one pass through the mass network."""
+        net = self._need("mass_net")
+        q_t, dq_t = self._q(q), self._v(dq, "dq")
+        with torch.no_grad():
+            M, dM = net.mass_and_jacobian(q_t)
+            C = torch.einsum("bijk,bk->bij", _christoffel(dM), dq_t)
+        return M[0].numpy(), C[0].numpy()
+
+    def coriolis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        r"""Coriolis matrix :math:`\hat C(q, \dot q)` [N m s], shape (7, 7)."""
+        return self._mass_and_coriolis(q, dq)[1]
+
+    def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        r"""Velocity torque :math:`\hat C \dot q` [N m], shape (7,)."""
+        return self.coriolis(q, dq) @ as_vector(dq, "dq", N)
+
+    def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        r""":math:`\tau = \hat M \ddot q + \hat C \dot q + \hat G` [N m], shape (7,)."""
+        ddq = as_vector(ddq, "ddq", N)
+        M, C = self._mass_and_coriolis(q, dq)
+        return M @ ddq + C @ as_vector(dq, "dq", N) + self.gravity(q)
+
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        r""":math:`\ddot q = \hat M^{-1}(\tau - \hat C \dot q - \hat G)` [rad/s^2], shape (7,)."""
+        tau = as_vector(tau, "tau", N)
+        M, C = self._mass_and_coriolis(q, dq)
+        return np.linalg.solve(M, tau - C @ as_vector(dq, "dq", N) - self.gravity(q))
+
+
+# --------------------------------------------------------------------------- #
+# Checkpoints
+# --------------------------------------------------------------------------- #
+_NETWORKS: dict[str, type[nn.Module]] = {"GravityNet": GravityNet, "MassNet": MassNet}
+
+
+def save_checkpoint(path: os.PathLike | str, net: GravityNet | MassNet) -> None:
+    """Write ``net`` (format version, class, hyper-parameters, shapes, weights) atomically.
+
+    The file appears complete or not at all: it is written to a temporary file in
+    the same folder and renamed over ``path``.
+    """
+    if type(net).__name__ not in _NETWORKS:
+        raise ValueError(f"net must be a GravityNet or MassNet, got {type(net).__name__}")
+    path = Path(path)
+    payload = {
+        "format_version": CHECKPOINT_VERSION,
+        "class": type(net).__name__,
+        "hparams": net.hparams,
+        "input_shape": [N],
+        "output_shape": list(net.output_shape),
+        "state_dict": net.state_dict(),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def load_checkpoint(path: os.PathLike | str,
+                    cls: type[GravityNet] | type[MassNet] | None = None) -> GravityNet | MassNet:
+    """Read a network written by :func:`save_checkpoint`, checking what it says it is.
+
+    Parameters
+    ----------
+    path : path-like
+    cls : GravityNet or MassNet, optional
+        The class the caller expects; any known class when None.
+
+    Raises
+    ------
+    CheckpointError
+        Unreadable (truncated, corrupt, not a checkpoint), another format version,
+        an unexpected class, or shapes that do not match.
+    FileNotFoundError
+        No file at ``path``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint file at {os.fspath(path)!r}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types on a damaged file: unpickling, zip, EOF
+        raise CheckpointError(path, "a torch checkpoint",
+                              f"an unreadable file ({type(e).__name__}: {e})") from e
+    net_cls = _check_header(path, payload, cls)
+    try:
+        net = net_cls(**payload["hparams"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(path, f"{net_cls.__name__} hyper-parameters",
+                              f"{payload['hparams']!r} ({e})") from e
+    try:
+        net.load_state_dict(payload["state_dict"])
+    except (RuntimeError, TypeError, AttributeError) as e:
+        raise CheckpointError(path, f"weights of a {net_cls.__name__}{tuple(net.hidden)}",
+                              f"mismatched weights ({e})") from e
+    return net
+
+
+def _check_header(path: Path, payload, cls) -> type[nn.Module]:
+    keys = ("format_version", "class", "hparams", "input_shape", "output_shape", "state_dict")
+    if not isinstance(payload, dict) or any(k not in payload for k in keys):
+        found = sorted(payload) if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(path, f"a dict with keys {', '.join(keys)}", f"{found}")
+    if payload["format_version"] != CHECKPOINT_VERSION:
+        raise CheckpointError(path, f"format version {CHECKPOINT_VERSION}",
+                              f"version {payload['format_version']!r}")
+    name = payload["class"]
+    allowed = [cls.__name__] if cls is not None else list(_NETWORKS)
+    if name not in allowed:
+        raise CheckpointError(path, f"class {' or '.join(allowed)}", f"class {name!r}")
+    net_cls = _NETWORKS[name]
+    for key, expected in (("input_shape", [N]), ("output_shape", list(net_cls.output_shape))):
+        if list(payload[key]) != expected:
+            raise CheckpointError(path, f"{key} {expected}", f"{list(payload[key])}")
+    return net_cls

@@ -1,0 +1,421 @@
+import inspect
+
+import numpy as np
+import pytest
+import torch
+from conftest import random_configurations
+
+from pandalab import robot
+from pandalab.dynamics import PandaModel
+from pandalab.learning import networks as nw
+from pandalab.learning.data import GravityDataset, MassDataset
+
+DT = torch.float64
+
+
+def _t(x):
+    return torch.as_tensor(np.asarray(x), dtype=DT)
+
+
+@pytest.fixture(scope="module")
+def samples():
+    """Rest samples of the true model, 300 gravity and 150 mass-matrix configurations."""
+    rng = np.random.default_rng(7)
+    q = random_configurations(rng, 300)
+    with PandaModel() as model:
+        G = np.array([model.gravity(qi) for qi in q])
+        M = np.array([model.mass_matrix(qi) for qi in q[:150]])
+    gravity = GravityDataset(q, G + 0.01 * rng.standard_normal(G.shape), G_true=G)
+    mass = MassDataset(q[:150], M + 1e-3 * rng.standard_normal(M.shape), M_true=M)
+    return gravity, mass
+
+
+def _randomised(net, seed, spread=3.0):
+    """The net with weights drawn wider than the default init (harder for SPD)."""
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(spread * torch.randn(p.shape, generator=gen, dtype=DT))
+        if isinstance(net, nw.MassNet):
+            net.scale.copy_(torch.tensor([1.4, 1.5, 0.9, 0.9, 0.2, 0.2, 0.08], dtype=DT))
+    return net
+
+
+STRUCTURES = ["chain", "dense"]
+
+
+# --------------------------------------------------------------------------- #
+# MassNet: SPD, symmetry, derivatives
+# --------------------------------------------------------------------------- #
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_mass_net_is_symmetric_positive_definite(structure, rng):
+    net = _randomised(nw.MassNet(hidden=(32, 32), structure=structure), seed=1)
+    q = _t(rng.uniform(-np.pi, np.pi, size=(1000, 7)))
+    with torch.no_grad():
+        M = net(q)
+    assert M.shape == (1000, 7, 7)
+    assert torch.equal(M, M.transpose(-1, -2))
+    assert torch.linalg.eigvalsh(M).min() > 0
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_mass_jacobian_matches_torch_func(structure, rng):
+    net = _randomised(nw.MassNet(hidden=(16, 16), structure=structure, activation="silu"),
+                      seed=2, spread=1.0)
+    q = _t(rng.uniform(-np.pi, np.pi, size=(4, 7)))
+    reference = torch.func.vmap(torch.func.jacfwd(lambda x: net(x[None])[0]))(q).detach()
+    with torch.no_grad():
+        M, dM = net.mass_and_jacobian(q)
+        torch.testing.assert_close(M, net(q), rtol=0, atol=1e-14 * float(M.abs().max()))
+    torch.testing.assert_close(dM, reference, rtol=0, atol=1e-13 * float(dM.abs().max()))
+
+
+def _christoffel_fd(net, q, h=1e-5):
+    """Christoffel symbols from central differences of M-hat."""
+    dM = torch.empty(len(q), 7, 7, 7, dtype=DT)
+    with torch.no_grad():
+        for k in range(7):
+            e = torch.zeros(7, dtype=DT)
+            e[k] = h
+            dM[..., k] = (net(q + e) - net(q - e)) / (2 * h)
+    return 0.5 * (dM + dM.transpose(-1, -2) - dM.permute(0, 3, 1, 2))
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_christoffel_matches_finite_differences(structure, rng):
+    net = _randomised(nw.MassNet(hidden=(32,), structure=structure), seed=3, spread=1.0)
+    q = _t(random_configurations(rng, 5))
+    gamma = nw.christoffel_from_mass(net, q)
+    fd = _christoffel_fd(net, q)
+    scale = float(fd.abs().max())
+    assert scale > 1e-2                                  # a non-trivial field
+    torch.testing.assert_close(gamma, fd, rtol=0, atol=1e-6 * scale)
+    torch.testing.assert_close(gamma, gamma.transpose(-1, -2), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_mdot_minus_2c_is_skew_symmetric(structure, rng):
+    net = _randomised(nw.MassNet(hidden=(32,), structure=structure), seed=4, spread=1.0)
+    q = _t(random_configurations(rng, 5))
+    dq = _t(rng.normal(size=(5, 7)))
+    with torch.no_grad():
+        C = nw.coriolis_from_mass(net, q, dq)
+        M_dot = torch.einsum("bijk,bk->bij", nw.mass_jacobian(net, q), dq)
+    N = M_dot - 2 * C
+    assert float(C.abs().max()) > 1e-2
+    torch.testing.assert_close(N, -N.transpose(-1, -2), rtol=0, atol=1e-12)
+    torch.testing.assert_close(nw.coriolis_vector(net, q, dq),
+                               torch.einsum("bij,bj->bi", C, dq), rtol=0, atol=1e-14)
+
+
+def test_chain_structure_column_j_ignores_joints_up_to_j(rng):
+    # Column j of L depends on joints j+1..7 only: the serial-chain prior.
+    net = _randomised(nw.MassNet(hidden=(16,), structure="chain"), seed=5, spread=1.0)
+    q = _t(random_configurations(rng, 3))
+    dL = torch.func.vmap(torch.func.jacfwd(lambda x: net.cholesky_factor(x[None])[0]))(q)
+    for j in range(7):
+        assert torch.all(dL[:, :, j, : j + 1] == 0)      # d L[:, j] / d q_{<=j}
+        if j < 6:
+            assert dL[:, j:, j, j + 1:].abs().max() > 0
+
+
+# --------------------------------------------------------------------------- #
+# GravityNet
+# --------------------------------------------------------------------------- #
+def test_potential_gravity_is_a_conservative_field(rng):
+    net = _randomised(nw.GravityNet(hidden=(16, 16)), seed=6, spread=1.0)
+    q = _t(random_configurations(rng, 3))
+    J = torch.func.vmap(torch.func.jacrev(lambda x: net(x[None])[0]))(q)
+    torch.testing.assert_close(J, J.transpose(-1, -2), rtol=0, atol=1e-12)
+    # The direct MLP has no such structure.
+    direct = _randomised(nw.GravityNet(hidden=(16, 16), structure="direct"), seed=6)
+    J = torch.func.vmap(torch.func.jacrev(lambda x: direct(x[None])[0]))(q)
+    assert (J - J.transpose(-1, -2)).abs().max() > 1e-3
+
+
+def test_potential_gravity_is_the_gradient_of_the_energy(rng):
+    net = _randomised(nw.GravityNet(hidden=(16,)), seed=7, spread=1.0)
+    q = _t(random_configurations(rng, 4))
+    h = 1e-6
+    with torch.no_grad():
+        G = net(q)
+        for k in range(7):
+            e = torch.zeros(7, dtype=DT)
+            e[k] = h
+            fd = (net.energy(q + e) - net.energy(q - e)) / (2 * h)
+            torch.testing.assert_close(G[:, k], fd, rtol=1e-6, atol=1e-8)
+    with pytest.raises(ValueError, match="structure='potential'"):
+        nw.GravityNet(structure="direct").energy(q)
+
+
+def test_network_arguments_are_checked():
+    with pytest.raises(ValueError, match="structure = 'mlp' is not one of"):
+        nw.GravityNet(structure="mlp")
+    with pytest.raises(ValueError, match="activation = 'relu'"):
+        nw.MassNet(activation="relu")
+    with pytest.raises(ValueError, match="hidden must be a non-empty"):
+        nw.MassNet(hidden=())
+    with pytest.raises(ValueError, match="eps = 0.0 is outside"):
+        nw.MassNet(eps=0.0)
+
+
+# --------------------------------------------------------------------------- #
+# Training
+# --------------------------------------------------------------------------- #
+SMALL = dict(hidden=(16, 16), epochs=40, lbfgs_epochs=5, patience=100, progress=False)
+
+
+def _gravity_val_loss(net, ds, report):
+    idx = report.val_index
+    with torch.no_grad():
+        G = net(_t(ds.q[idx])).numpy()
+    return float(np.mean(((G - ds.tau[idx]) / float(net.scale[0])) ** 2))
+
+
+def test_training_reduces_validation_loss_and_returns_the_best(samples):
+    gravity, _ = samples
+    net, report = nw.train_gravity(gravity, seed=0, **SMALL)
+    assert len(report.val_loss) == len(report.train_loss) == 45
+    assert report.adam_epochs == 40
+    assert report.best_val_loss < 0.1 * report.val_loss[0]
+    assert report.best_val_loss == min(report.val_loss) == report.val_loss[report.best_epoch]
+    assert len(report.val_index) == 60
+    assert _gravity_val_loss(net, gravity, report) == pytest.approx(report.best_val_loss,
+                                                                    rel=1e-12)
+
+
+def test_early_stopping_stops_and_restores_the_best_weights(samples):
+    gravity, _ = samples
+    # A learning rate this large makes Adam bounce: validation stops improving.
+    net, report = nw.train_gravity(gravity, seed=0, hidden=(16,), epochs=500,
+                                   lbfgs_epochs=0, patience=5, lr=0.5, progress=False)
+    assert report.stopped_early and report.stop_reason == "patience"
+    assert len(report.val_loss) == report.best_epoch + 6 < 500
+    assert _gravity_val_loss(net, gravity, report) == pytest.approx(report.best_val_loss,
+                                                                    rel=1e-12)
+    # The L-BFGS phase gets its own patience: it is not cut short by Adam's stall.
+    _, both = nw.train_gravity(gravity, seed=0, hidden=(16,), epochs=500, lbfgs_epochs=3,
+                               patience=5, lr=0.5, progress=False)
+    assert both.adam_epochs == len(report.val_loss)
+    assert len(both.val_loss) == both.adam_epochs + 3 and both.stop_reason == "epochs"
+    assert both.stopped_early
+
+
+def test_time_budget_ends_training(samples):
+    gravity, _ = samples
+    _, report = nw.train_gravity(gravity, hidden=(16,), epochs=10_000, patience=10_000,
+                                 time_budget_s=0.2, progress=False)
+    assert report.stop_reason == "time budget" and report.stopped_early
+    assert len(report.val_loss) < 10_000 and report.wall_time_s < 5
+
+
+def test_same_seed_gives_bit_identical_weights(samples):
+    gravity, mass = samples
+    a, _ = nw.train_gravity(gravity, seed=3, batch_size=64, **SMALL)
+    b, _ = nw.train_gravity(gravity, seed=3, batch_size=64, **SMALL)
+    c, _ = nw.train_gravity(gravity, seed=4, batch_size=64, **SMALL)
+    for key, value in a.state_dict().items():
+        assert torch.equal(value, b.state_dict()[key]), key
+    assert not torch.equal(a.mlp[0].weight, c.mlp[0].weight)
+    m1, _ = nw.train_mass(mass, seed=3, **SMALL)
+    m2, _ = nw.train_mass(mass, seed=3, **SMALL)
+    for key, value in m1.state_dict().items():
+        assert torch.equal(value, m2.state_dict()[key]), key
+
+
+def test_training_leaves_the_global_random_state_alone(samples):
+    gravity, _ = samples
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    nw.train_gravity(gravity, hidden=(8,), epochs=2, lbfgs_epochs=0, progress=False)
+    assert torch.equal(torch.rand(3), expected)
+
+
+def test_progress_false_prints_nothing(samples, capsys):
+    gravity, _ = samples
+    nw.train_gravity(gravity, hidden=(8,), epochs=3, lbfgs_epochs=1, progress=False)
+    assert capsys.readouterr() == ("", "")
+    nw.train_gravity(gravity, hidden=(8,), epochs=3, lbfgs_epochs=1, progress=True)
+    assert "GravityNet" in capsys.readouterr().err            # the bar does show otherwise
+
+
+def test_mass_training_learns_and_sets_scales(samples):
+    _, mass = samples
+    net, report = nw.train_mass(mass, seed=0, **SMALL)
+    diag = np.diagonal(mass.M[np.setdiff1d(np.arange(150), report.val_index)], axis1=1, axis2=2)
+    np.testing.assert_allclose(net.scale.numpy(), np.sqrt(diag.mean(axis=0)), rtol=1e-12)
+    assert report.best_val_loss < 0.2 * report.val_loss[0]
+
+
+def test_interval_loss_is_zero_inside_the_band(rng):
+    tau = _t(rng.normal(size=(50, 7)))
+    band = _t(rng.uniform(0.1, 0.5, size=(50, 7)))
+    inside = tau + band * _t(rng.uniform(-1, 1, size=(50, 7)))
+    assert float(nw.interval_loss(inside, tau, band)) == 0.0
+    outside = tau + band + 0.5                           # 0.5 N m beyond the upper edge
+    assert float(nw.interval_loss(outside, tau, band)) == pytest.approx(0.25)
+    assert float(nw.interval_loss(tau - band - 0.5, tau, band)) == pytest.approx(0.25)
+
+
+def test_interval_training_needs_a_band(samples):
+    gravity, _ = samples
+    with pytest.raises(ValueError, match="loss='interval' needs ds.band"):
+        nw.train_gravity(gravity, loss="interval", progress=False)
+    with_band = GravityDataset(gravity.q, gravity.tau, band=np.full(gravity.tau.shape, 0.3))
+    _, report = nw.train_gravity(with_band, loss="interval", **SMALL)
+    assert report.best_val_loss < report.val_loss[0]
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(val_fraction=1.0), "val_fraction = 1.0 is outside"),
+    (dict(val_fraction=0.001), "leaves 0 of 300"),
+    (dict(patience=0), "patience = 0"),
+    (dict(lr=-1.0), "lr = -1.0"),
+    (dict(batch_size=0), "batch_size = 0"),
+    (dict(epochs=0, lbfgs_epochs=0), "at least 1"),
+    (dict(time_budget_s=0.0), "time_budget_s = 0.0"),
+    (dict(loss="l1"), "loss = 'l1'"),
+])
+def test_training_arguments_are_checked(samples, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        nw.train_gravity(samples[0], progress=False, **kwargs)
+
+
+# --------------------------------------------------------------------------- #
+# LearnedModel
+# --------------------------------------------------------------------------- #
+QUERIES = ("gravity", "mass_matrix", "christoffel", "coriolis", "coriolis_vector",
+           "inverse_dynamics", "forward_dynamics")
+
+
+@pytest.fixture(scope="module")
+def learned():
+    torch.manual_seed(0)
+    return nw.LearnedModel(_randomised(nw.GravityNet(hidden=(16,)), 8, spread=0.5),
+                           _randomised(nw.MassNet(hidden=(16,)), 9, spread=0.5))
+
+
+def test_learned_model_has_panda_model_interface():
+    for name in QUERIES:
+        ours = inspect.signature(getattr(nw.LearnedModel, name))
+        theirs = inspect.signature(getattr(PandaModel, name))
+        assert list(ours.parameters) == list(theirs.parameters), name
+
+
+def test_learned_model_shapes_and_consistency(learned, rng):
+    q, dq, ddq = random_configurations(rng, 1)[0], rng.normal(size=7), rng.normal(size=7)
+    G, M = learned.gravity(q), learned.mass_matrix(q)
+    C, c = learned.coriolis(q, dq), learned.coriolis_vector(q, dq)
+    assert G.shape == (7,) and M.shape == (7, 7) and C.shape == (7, 7) and c.shape == (7,)
+    assert learned.christoffel(q).shape == (7, 7, 7)
+    np.testing.assert_allclose(learned.christoffel(q) @ dq, C, atol=1e-14)
+    tau = learned.inverse_dynamics(q, dq, ddq)
+    np.testing.assert_allclose(tau, M @ ddq + C @ dq + G, atol=1e-12)
+    np.testing.assert_allclose(learned.forward_dynamics(q, dq, tau), ddq, atol=1e-8)
+    with torch.no_grad():
+        np.testing.assert_array_equal(G, learned.gravity_net(_t(q)[None])[0].numpy())
+
+
+@pytest.mark.parametrize(("method", "args", "match"), [
+    ("gravity", (np.zeros(6),), r"q must have shape \(7,\), got \(6,\)"),
+    ("mass_matrix", ([0, 0, 0, np.nan, 0, 0, 0],), r"q\[3\] = nan is not finite"),
+    ("gravity", (np.full(7, 3.5),), r"q\[0\] = 3.5000 rad is outside"),
+    ("coriolis", (robot.Q_READY, np.zeros(8)), r"dq must have shape \(7,\)"),
+    ("inverse_dynamics", (robot.Q_READY, np.zeros(7), [np.inf] * 7), r"ddq\[0\] = inf"),
+])
+def test_learned_model_validates_input(learned, method, args, match):
+    with pytest.raises(ValueError, match=match):
+        getattr(learned, method)(*args)
+
+
+def test_learned_model_without_a_net_says_which():
+    model = nw.LearnedModel(gravity_net=nw.GravityNet(hidden=(4,)))
+    assert model.gravity(robot.Q_READY).shape == (7,)
+    with pytest.raises(RuntimeError, match="no mass_net"):
+        model.coriolis(robot.Q_READY, np.zeros(7))
+    with pytest.raises(RuntimeError, match="no gravity_net"):
+        nw.LearnedModel().gravity(robot.Q_READY)
+
+
+# --------------------------------------------------------------------------- #
+# Checkpoints
+# --------------------------------------------------------------------------- #
+@pytest.mark.parametrize("net", [
+    nw.GravityNet(hidden=(8, 8)), nw.GravityNet(hidden=(8,), structure="direct"),
+    nw.MassNet(hidden=(8,)), nw.MassNet(hidden=(8,), structure="dense", eps=1e-4)],
+    ids=["potential", "direct", "chain", "dense"])
+def test_checkpoint_round_trip(tmp_path, net, rng):
+    net = _randomised(net, seed=10, spread=0.5)
+    with torch.no_grad():
+        if isinstance(net, nw.GravityNet):
+            net.scale.fill_(12.5)
+    path = tmp_path / "net.pt"
+    nw.save_checkpoint(path, net)
+    assert [p.name for p in tmp_path.iterdir()] == ["net.pt"]     # no temporary left over
+    loaded = nw.load_checkpoint(path, type(net))
+    assert type(loaded) is type(net) and loaded.hparams == net.hparams
+    q = _t(random_configurations(rng, 5))
+    with torch.no_grad():
+        assert torch.equal(loaded(q), net(q))
+
+
+def _payload(net):
+    return {"format_version": nw.CHECKPOINT_VERSION, "class": type(net).__name__,
+            "hparams": net.hparams, "input_shape": [7], "output_shape": list(net.output_shape),
+            "state_dict": net.state_dict()}
+
+
+@pytest.mark.parametrize(("edit", "match"), [
+    (dict(format_version=2), "expected format version 1, found version 2"),
+    (dict(**{"class": "PandaModel"}), "expected class GravityNet or MassNet, found class"),
+    (dict(output_shape=[7, 7]), r"expected output_shape \[7\], found \[7, 7\]"),
+    (dict(input_shape=[9]), r"expected input_shape \[7\], found \[9\]"),
+    (dict(hparams={"hidden": [8], "structure": "potential", "activation": "tanh",
+                   "depth": 3}), "hyper-parameters"),
+    (dict(hparams={"hidden": [9], "structure": "potential", "activation": "tanh"}),
+     "mismatched weights"),
+])
+def test_checkpoint_with_a_wrong_header_is_rejected(tmp_path, edit, match):
+    path = tmp_path / "bad.pt"
+    payload = _payload(nw.GravityNet(hidden=(8,)))
+    payload.update(edit)
+    torch.save(payload, path)
+    with pytest.raises(nw.CheckpointError, match=match) as info:
+        nw.load_checkpoint(path)
+    assert info.value.path == path and "bad.pt" in str(info.value)
+
+
+def test_checkpoint_of_another_class_is_rejected(tmp_path):
+    path = tmp_path / "mass.pt"
+    nw.save_checkpoint(path, nw.MassNet(hidden=(4,)))
+    with pytest.raises(nw.CheckpointError,
+                       match="expected class GravityNet, found class 'MassNet'"):
+        nw.load_checkpoint(path, nw.GravityNet)
+
+
+def test_checkpoint_missing_keys_is_rejected(tmp_path):
+    path = tmp_path / "list.pt"
+    torch.save([1, 2, 3], path)
+    with pytest.raises(nw.CheckpointError, match="a dict with keys format_version"):
+        nw.load_checkpoint(path)
+
+
+def test_truncated_or_random_files_are_rejected(tmp_path, rng):
+    good = tmp_path / "good.pt"
+    nw.save_checkpoint(good, nw.MassNet(hidden=(8,)))
+    data = good.read_bytes()
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(rng.integers(0, 256, size=4096, dtype=np.uint8).tobytes())
+    for path in (truncated, garbage):
+        with pytest.raises(nw.CheckpointError, match="found an unreadable file"):
+            nw.load_checkpoint(path)
+    with pytest.raises(FileNotFoundError, match="no checkpoint file"):
+        nw.load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_save_checkpoint_rejects_other_modules(tmp_path):
+    with pytest.raises(ValueError, match="GravityNet or MassNet, got Linear"):
+        nw.save_checkpoint(tmp_path / "x.pt", torch.nn.Linear(2, 2))
