@@ -43,7 +43,7 @@ class GravityDataset:
         Commanded torque at rest [N m]: the label for G(q).
     band : ndarray, shape (N, 7), optional
         Half-width of the interval the true G(q) lies in around ``tau`` [N m]
-        (static friction: the arm can rest anywhere |tau - G| <= mu_s); None
+        (static friction: the arm can rest anywhere ``|tau - G| <= mu_s``); None
         when the label is exact up to noise.
     G_true : ndarray, shape (N, 7), optional
         The true gravity torque, for evaluation only.
