@@ -9,6 +9,7 @@ parts:
       - file: modeling/index
       - file: modeling/panda-in-pybullet
       - file: modeling/euler-lagrange-sympy
+      - file: modeling/learning-gravity
   - caption: Perception & Planning
     chapters:
       - file: perception-planning/index
