@@ -36,6 +36,7 @@ import pybullet as p
 
 from pandalab import robot
 from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 
 N = robot.N_JOINTS
@@ -46,7 +47,7 @@ estimated states overshoot the limits by noise and by Bullet's soft limit
 constraints; the model's geometry stays valid there."""
 
 
-class PandaModel:
+class PandaModel(OwnsClient):
     r"""Rigid-body dynamics of the Panda with its identified inertials.
 
     Parameters
@@ -166,22 +167,3 @@ class PandaModel:
         q, dq, tau = self._q(q), as_vector(dq, "dq", N), as_vector(tau, "tau", N)
         bias = self._id(q, dq, np.zeros(N))
         return np.linalg.solve(self.mass_matrix(q), tau - bias)
-
-    # -- lifetime -----------------------------------------------------------
-    def close(self) -> None:
-        """Disconnect the model's physics client."""
-        if self._client is not None:
-            p.disconnect(physicsClientId=self._client)
-            self._client = None
-
-    def __enter__(self) -> PandaModel:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # interpreter shutdown: pybullet may be gone already
-            pass

@@ -52,6 +52,7 @@ import pybullet as p
 
 from pandalab import kinematics, robot, sim
 from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._lifetime import OwnsClient
 from pandalab.errors import PlanningError
 
 DEFAULT_MARGIN = 0.01
@@ -164,7 +165,7 @@ def _box_corners(size: np.ndarray) -> np.ndarray:
 # Collision checker
 # --------------------------------------------------------------------------- #
 
-class CollisionChecker:
+class CollisionChecker(OwnsClient):
     r"""Collision checking of the Panda against itself, a table and boxes.
 
     The checker owns a PyBullet DIRECT client with a kinematic copy of the
@@ -502,25 +503,6 @@ class CollisionChecker:
             corners = _box_corners(self._boxes[box]) @ T_box[:3, :3].T + T_box[:3, 3]
             radius[-1] = max(radius[-1], np.max(np.linalg.norm(corners - T[6][:3, 3], axis=1)))
         return _point_speed_bound(radius)
-
-    # -- lifetime ---------------------------------------------------------------
-    def close(self) -> None:
-        """Disconnect the checker's client."""
-        if self._client is not None:
-            p.disconnect(physicsClientId=self._client)
-            self._client = None
-
-    def __enter__(self) -> CollisionChecker:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # interpreter shutdown: pybullet may be gone already
-            pass
 
 
 def _unit_quaternion(quaternion) -> list[float]:

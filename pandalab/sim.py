@@ -31,6 +31,7 @@ import pybullet as p
 
 from pandalab import robot
 from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 from pandalab.friction import JointFriction
 
@@ -110,7 +111,7 @@ def _as_friction(friction: str | JointFriction | None) -> JointFriction:
     return JointFriction.from_name(friction)
 
 
-class PandaSim:
+class PandaSim(OwnsClient):
     r"""The Panda on a table in PyBullet, stepped under torque control.
 
     Parameters
@@ -412,20 +413,3 @@ class PandaSim:
     def closed(self) -> bool:
         return self._client is None
 
-    def close(self) -> None:
-        """Disconnect the physics client; later calls raise SimulationClosedError."""
-        if self._client is not None:
-            p.disconnect(physicsClientId=self._client)
-            self._client = None
-
-    def __enter__(self) -> PandaSim:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # interpreter shutdown: pybullet may be gone already
-            pass

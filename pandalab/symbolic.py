@@ -54,6 +54,7 @@ import sympy as sp
 from sympy.simplify.fu import TR10i
 
 from pandalab._checks import as_positive, as_vector
+from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 
 N_MIN, N_MAX = 1, 6
@@ -795,7 +796,7 @@ def two_link_urdf_path() -> Path:
     return Path(__file__).resolve().parent / "data" / _URDF_NAME
 
 
-class TwoLinkBullet:
+class TwoLinkBullet(OwnsClient):
     r"""The two-link arm in a headless PyBullet client of its own.
 
     Set up as pandalab sets up the Panda: inertia from the file
@@ -888,23 +889,6 @@ class TwoLinkBullet:
         states = p.getJointStates(self.body, list(range(self.n)), physicsClientId=self.client)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
-    def close(self) -> None:
-        """Disconnect the physics client."""
-        if self._client is not None:
-            p.disconnect(physicsClientId=self._client)
-            self._client = None
-
-    def __enter__(self) -> TwoLinkBullet:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # interpreter shutdown: pybullet may be gone already
-            pass
 
 
 __all__ = [
