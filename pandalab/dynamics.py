@@ -75,12 +75,17 @@ class PandaModel(OwnsClient):
         self._client = p.connect(p.DIRECT)
         c = self._client
         p.setGravity(*robot.GRAVITY, physicsClientId=c)
-        self._body = p.loadURDF(str(robot.urdf_path()), useFixedBase=True,
-                                flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
-        if self.payload_mass > 0:
+        self._body = self._load(self.payload_mass)
+        self._unit_body: int | None = None     # one more kilogram, for payload_regressor
+
+    def _load(self, payload_mass: float) -> int:
+        body = p.loadURDF(str(robot.urdf_path()), useFixedBase=True,
+                          flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._client)
+        if payload_mass > 0:
             # Before the first query: Bullet caches the model there (see module doc).
-            p.changeDynamics(self._body, 11, mass=self.payload_mass,
-                             localInertiaDiagonal=[0.0, 0.0, 0.0], physicsClientId=c)
+            p.changeDynamics(body, 11, mass=payload_mass,
+                             localInertiaDiagonal=[0.0, 0.0, 0.0], physicsClientId=self._client)
+        return body
 
     # -- boundary -----------------------------------------------------------
     def _q(self, q) -> np.ndarray:
@@ -93,8 +98,10 @@ class PandaModel(OwnsClient):
         """A 9-joint list for PyBullet (lists only: numpy arrays can segfault it)."""
         return [*x.tolist(), finger, finger]
 
-    def _id(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-        tau = p.calculateInverseDynamics(self._body, self._full(q, self.finger_opening),
+    def _id(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+            body: int | None = None) -> np.ndarray:
+        body = self._body if body is None else body
+        tau = p.calculateInverseDynamics(body, self._full(q, self.finger_opening),
                                          self._full(dq), self._full(ddq),
                                          physicsClientId=self._client)
         return np.array(tau[:N])
@@ -156,6 +163,59 @@ class PandaModel(OwnsClient):
         """
         dq = as_vector(dq, "dq", N)
         return self.christoffel(q) @ dq
+
+    def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                         ddq_r: np.ndarray) -> np.ndarray:
+        r"""The model term of the adaptive law, :math:`M\ddot q_r + C(q, \dot q)\dot q_r + G`.
+
+        Three inverse-dynamics queries instead of the 7x7 :math:`C` (28): the
+        velocity term is the symmetric bilinear form :math:`B(\dot q, \dot q_r) =
+        C(q, \dot q)\dot q_r` with :math:`B(v, v) = c(q, v)`, so by polarisation
+        :math:`B(a, b) = (c(q, a + b) - c(q, a - b))/4`, in which :math:`G` cancels.
+
+        Parameters
+        ----------
+        q, dq : ndarray, shape (7,)
+            Joint angles [rad] and velocities [rad/s].
+        dq_r, ddq_r : ndarray, shape (7,)
+            Reference velocity [rad/s] and acceleration [rad/s^2].
+
+        Returns
+        -------
+        ndarray, shape (7,)
+            [N m].
+        """
+        q = self._q(q)
+        dq, dq_r = as_vector(dq, "dq", N), as_vector(dq_r, "dq_r", N)
+        return self._reference_torque(q, dq, dq_r, as_vector(ddq_r, "ddq_r", N), self._body)
+
+    def _reference_torque(self, q, dq, dq_r, ddq_r, body: int) -> np.ndarray:
+        zero = np.zeros(N)
+        velocity_term = (self._id(q, dq + dq_r, zero, body)
+                         - self._id(q, dq - dq_r, zero, body)) / 4
+        return self._id(q, zero, ddq_r, body) + velocity_term
+
+    def payload_regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                          ddq_r: np.ndarray) -> np.ndarray:
+        r"""Reference torque per kilogram of payload at the grasp point, :math:`Y_m` [N m/kg].
+
+        The torque is linear in a point mass, so :math:`Y_m` is the difference of
+        :meth:`reference_torque` between this model and a copy carrying one more
+        kilogram: the arm's own terms cancel exactly, leaving the payload's
+        kinematics, :math:`J_p^\top(J_p\ddot q_r + \dot J_p\dot q_r - g)`
+        (:func:`pandalab.control.point_mass_regressor`, which this equals to
+        rounding). Three inverse-dynamics queries in C++: a few times faster than
+        the Jacobian and its derivative in numpy, which matters at 1 kHz.
+
+        Parameters are as for :meth:`reference_torque`; returns shape (7,).
+        """
+        q = self._q(q)
+        dq, dq_r = as_vector(dq, "dq", N), as_vector(dq_r, "dq_r", N)
+        ddq_r = as_vector(ddq_r, "ddq_r", N)
+        if self._unit_body is None:
+            self._unit_body = self._load(self.payload_mass + 1.0)
+        return (self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body)
+                - self._reference_torque(q, dq, dq_r, ddq_r, self._body))
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""

@@ -321,7 +321,28 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     """
     q = _check_q(q)
     dq = as_vector(dq, "dq", robot.N_JOINTS)
-    z, o, p, n = _jacobian_terms(_chain(q), _frame_index(frame))
+    return _jacobian_pair(_chain(q), _frame_index(frame), dq)[1]
+
+
+def jacobian_and_derivative(q, dq, frame: str = "grasp") -> tuple[np.ndarray, np.ndarray]:
+    """:func:`jacobian` and :func:`jacobian_dot` from one pass over the chain.
+
+    For loops that need both (the payload regressor at 1 kHz): half the cost of
+    the two calls.
+
+    Returns
+    -------
+    J, dJ : numpy.ndarray, shape (6, 7) each
+    """
+    q = _check_q(q)
+    dq = as_vector(dq, "dq", robot.N_JOINTS)
+    return _jacobian_pair(_chain(q), _frame_index(frame), dq)
+
+
+def _jacobian_pair(poses: np.ndarray, index: int, dq: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """J and dJ/dt along ``dq`` from the chain of a validated configuration."""
+    z, o, p, n = _jacobian_terms(poses, index)
     z, o, w = z[:n], o[:n], z[:n] * dq[:n, None]   # w_j = z_j dq_j
     omega = np.cumsum(w, axis=0)                   # omega_i, inclusive sums
     # v_{o_i} = omega_i x o_i - sum_{j<=i} w_j x o_j (the j = i term vanishes).
@@ -329,10 +350,12 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     v_o = _cross(omega, o) - m
     v_p = _cross(omega[-1], p) - m[-1]
     dz = _cross(omega, z)
-    dJ = np.zeros((6, robot.N_JOINTS))
+    J, dJ = np.zeros((6, robot.N_JOINTS)), np.zeros((6, robot.N_JOINTS))
+    J[:3, :n] = _cross(z, p - o).T
+    J[3:, :n] = z.T
     dJ[:3, :n] = (_cross(dz, p - o) + _cross(z, v_p - v_o)).T
     dJ[3:, :n] = dz.T
-    return dJ
+    return J, dJ
 
 
 # --------------------------------------------------------------------------- #

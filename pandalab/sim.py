@@ -163,6 +163,7 @@ class PandaSim(OwnsClient):
         self._objects: list[int] = []
         self.t = 0.0
         self.tau_commanded = np.zeros(robot.N_JOINTS)
+        self.payload_mass = 0.0
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self._configure_engine(solver_iterations)
         self.body = self._load_panda()
@@ -311,6 +312,19 @@ class PandaSim(OwnsClient):
         self._finger_force = as_positive(force, "force", 140.0) / 2
         self._finger_target = 0.0
         self._drive_fingers()
+
+    def set_payload(self, mass: float) -> None:
+        """Make the hand carry a point mass of ``mass`` [kg] (0 to 3) at the grasp point.
+
+        The payload the adaptive controller's regressor assumes, exactly: for
+        experiments that need the true payload to be a point mass (a held box is
+        close to one, not equal) and to change it during a run.
+        """
+        mass = as_positive(mass, "mass", robot.RATED_PAYLOAD_KG, allow_zero=True)
+        # A tiny inertia: Bullet's articulated-body solver needs a non-singular link.
+        p.changeDynamics(self.body, GRASP_LINK, mass=mass, localInertiaDiagonal=[1e-9] * 3,
+                         physicsClientId=self.client)
+        self.payload_mass = mass
 
     # -- objects ------------------------------------------------------------
     def _add_box(self, position, size, colour, mass: float) -> int:

@@ -115,3 +115,22 @@ def test_closed_model_refuses_queries():
     m.close()
     with pytest.raises(SimulationClosedError, match="closed"):
         m.gravity(robot.Q_READY)
+
+
+def test_reference_torque_is_m_ddq_r_plus_c_dq_r_plus_g(model, rng):
+    for q, dq, ddq_r in zip(*random_states(rng, 10), strict=True):
+        dq_r = rng.uniform(-1.5, 1.5, 7)
+        expected = (model.mass_matrix(q) @ ddq_r + model.coriolis(q, dq) @ dq_r
+                    + model.gravity(q))
+        np.testing.assert_allclose(model.reference_torque(q, dq, dq_r, ddq_r), expected,
+                                   atol=1e-10)
+
+
+def test_payload_regressor_is_the_torque_of_one_kilogram(rng):
+    with PandaModel() as bare, PandaModel(payload_mass=2.0) as loaded:
+        for q, dq, ddq in zip(*random_states(rng, 5), strict=True):
+            Y = bare.payload_regressor(q, dq, dq, ddq)
+            np.testing.assert_allclose(bare.inverse_dynamics(q, dq, ddq) + 2.0 * Y,
+                                       loaded.inverse_dynamics(q, dq, ddq), atol=1e-9)
+            # The same from the loaded model: the arm's own terms cancel.
+            np.testing.assert_allclose(loaded.payload_regressor(q, dq, dq, ddq), Y, atol=1e-9)

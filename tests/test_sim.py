@@ -285,3 +285,18 @@ def test_sims_do_not_leak_physics_clients():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert out.stdout.strip().splitlines()[-1] == "0"
+
+
+def test_set_payload_is_a_point_mass_at_the_grasp_point():
+    q = robot.Q_READY + 0.1
+    tau_probe = np.array([1.0, 0.0, 0.5, 0.0, 0.0, 0.2, 0.0])
+    with PandaSim(table=False) as sim, PandaModel(payload_mass=1.5) as truth:
+        sim.set_payload(1.5)
+        sim.reset(q)
+        tau = truth.gravity(q) + tau_probe
+        sim.step(tau)
+        np.testing.assert_allclose(sim.dq / sim.dt, truth.forward_dynamics(q, np.zeros(7), tau),
+                                   atol=1e-6)
+        assert sim.payload_mass == 1.5
+        with pytest.raises(ValueError, match="mass = 3.5"):
+            sim.set_payload(3.5)

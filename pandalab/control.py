@@ -1,0 +1,475 @@
+r"""Joint-space controllers, and the loop that runs them on the simulated arm.
+
+Four laws, each taking the robot's model as a parameter (the true arm,
+:class:`~pandalab.dynamics.PandaModel`, or the learned
+:class:`~pandalab.learning.networks.LearnedModel`), with the tracking errors
+:math:`\tilde q = q - q_d`, :math:`\dot{\tilde q} = \dot q - \dot q_d`:
+
+* :class:`PD`: :math:`\tau = -K_P\tilde q - K_D\dot{\tilde q}`, no model;
+* :class:`PDGravity`: the same plus :math:`\hat G(q)`;
+* :class:`ComputedTorque`: :math:`\tau = \hat M(q)(\ddot q_d - K_D\dot{\tilde q}
+  - K_P\tilde q) + \hat C(q, \dot q)\dot q + \hat G(q)`, gains in 1/s^2 and 1/s;
+* :class:`AdaptiveController`: Slotine and Li's adaptive law for an unknown
+  payload. With the sliding variable :math:`s = \dot{\tilde q} + \Lambda\tilde q`
+  and the reference motion :math:`\dot q_r = \dot q_d - \Lambda\tilde q`,
+  :math:`\ddot q_r = \ddot q_d - \Lambda\dot{\tilde q}`,
+
+  .. math::
+
+      \tau = \hat M\ddot q_r + \hat C\dot q_r + \hat G
+             + Y_m(q, \dot q, \dot q_r, \ddot q_r)\,\hat m - K_D s, \qquad
+      \dot{\hat m} = -\gamma\, Y_m^\top s,
+
+  with :math:`\hat m` projected on :math:`[0, m_{\max}]`. For an exact arm model
+  and a point-mass payload, :math:`V = \tfrac12 s^\top M s + \tfrac1{2\gamma}
+  (\hat m - m)^2` has :math:`\dot V = -s^\top K_D s` (derived and checked with
+  sympy in the chapter "Designing the adaptive law with Lyapunov").
+
+The payload regressor (:func:`point_mass_regressor`) is pure kinematics: a point
+mass :math:`m` at the grasp point :math:`p(q)` adds
+:math:`m J_p^\top J_p` to :math:`M`, :math:`m J_p^\top \dot J_p` to :math:`C`
+(the choice that keeps :math:`\dot M - 2C` skew) and :math:`-m J_p^\top g` to
+:math:`G`, so its torque is :math:`Y_m m` with
+:math:`Y_m = J_p^\top(J_p\ddot q_r + \dot J_p\dot q_r - g)`.
+
+Controllers see what the robot's software sees: joint readings (raw or
+filtered) and the reference; :func:`run` feeds them and records what happened.
+Every command is clipped to the Panda's torque limits, as the robot would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from pandalab import robot
+from pandalab._checks import as_positive, as_vector
+from pandalab.kinematics import jacobian_and_derivative
+
+N = robot.N_JOINTS
+_TAU_MAX = robot.joint_limits().tau_max
+
+
+class DynamicsModel(Protocol):
+    """What a controller needs of a model: :class:`~pandalab.dynamics.PandaModel` or
+    :class:`~pandalab.learning.networks.LearnedModel`."""
+
+    def gravity(self, q: np.ndarray) -> np.ndarray: ...
+
+    def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray,
+                         ddq: np.ndarray) -> np.ndarray: ...
+
+    def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                         ddq_r: np.ndarray) -> np.ndarray: ...
+
+
+# --------------------------------------------------------------------------- #
+# Input checks
+# --------------------------------------------------------------------------- #
+
+def as_gain(K, name: str, n: int = N) -> np.ndarray:
+    """A gain as an (n, n) symmetric positive definite matrix, or ValueError.
+
+    Parameters
+    ----------
+    K : float, array_like of shape (n,) or (n, n)
+        A scalar (times the identity), a diagonal, or a full matrix.
+    name : str
+        Named in the error message.
+
+    Examples
+    --------
+    >>> as_gain([1.0, 2.0], "K_D", n=2)
+    array([[1., 0.],
+           [0., 2.]])
+    """
+    arr = np.asarray(K, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar or of shape ({n},) or ({n}, {n}), "
+                         f"got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} has entries that are not finite")
+    if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
+        raise ValueError(f"{name} must be symmetric (max |K - K^T| = "
+                         f"{np.abs(arr - arr.T).max():.3g})")
+    smallest = float(np.linalg.eigvalsh(arr).min())
+    if smallest <= 0:
+        raise ValueError(f"{name} must be positive definite: its smallest eigenvalue is "
+                         f"{smallest:.3g}, not > 0")
+    return arr
+
+
+PD_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
+"""Default joint stiffness of :class:`PD` and :class:`PDGravity` [N m/rad]."""
+
+PD_DAMPING = (50.0, 50.0, 50.0, 50.0, 15.0, 10.0, 2.0)
+r"""Default joint damping [N m s/rad]. A damping torque acting on the last reading
+is stable in discrete time only while :math:`K_{D,j}\,\Delta t / M_{jj} < 2`;
+the wrist's :math:`M_{77}` is 0.007 kg m^2, so at 1 kHz joint 7 takes at most
+about 10 (this default keeps a factor of five)."""
+
+
+def _state(q, dq) -> tuple[np.ndarray, np.ndarray]:
+    return as_vector(q, "q", N), as_vector(dq, "dq", N)
+
+
+def _reference(q_d, dq_d, ddq_d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return as_vector(q_d, "q_d", N), as_vector(dq_d, "dq_d", N), as_vector(ddq_d, "ddq_d", N)
+
+
+def _clip(tau: np.ndarray) -> np.ndarray:
+    return np.clip(tau, -_TAU_MAX, _TAU_MAX)
+
+
+# --------------------------------------------------------------------------- #
+# Payload regressor
+# --------------------------------------------------------------------------- #
+
+def point_mass_regressor(q, dq, dq_r, ddq_r) -> np.ndarray:
+    r"""Torque per kilogram of a point mass at the grasp point, :math:`Y_m` [N m/kg].
+
+    .. math:: Y_m = J_p^\top \left(J_p\ddot q_r + \dot J_p(q, \dot q)\,\dot q_r - g\right)
+
+    With :math:`\dot q_r = \dot q`, :math:`\ddot q_r = \ddot q` this is the
+    payload's share of the inverse dynamics, per unit mass.
+
+    Parameters
+    ----------
+    q, dq : array_like, shape (7,)
+        Joint angles [rad] and velocities [rad/s].
+    dq_r, ddq_r : array_like, shape (7,)
+        Reference velocity [rad/s] and acceleration [rad/s^2].
+
+    Returns
+    -------
+    numpy.ndarray, shape (7,)
+
+    Examples
+    --------
+    At rest only gravity remains: 1 kg in the ready pose loads the shoulder and
+    elbow pitch joints (2, 4, 6) and nothing else.
+
+    >>> Y = point_mass_regressor(robot.Q_READY, np.zeros(7), np.zeros(7), np.zeros(7))
+    >>> print(np.round(Y, 2) + 0.0)   # + 0.0: no negative zeros
+    [ 0.   -3.01  0.    4.63  0.    0.86  0.  ]
+    """
+    J, dJ = jacobian_and_derivative(q, dq)
+    Jp, dJp = J[:3], dJ[:3]
+    acceleration = Jp @ as_vector(ddq_r, "ddq_r", N) + dJp @ as_vector(dq_r, "dq_r", N)
+    return Jp.T @ (acceleration - robot.GRAVITY)
+
+
+# --------------------------------------------------------------------------- #
+# Controllers
+# --------------------------------------------------------------------------- #
+
+class PD:
+    r"""Joint PD control, :math:`\tau = -K_P\tilde q - K_D\dot{\tilde q}` (no model).
+
+    Parameters
+    ----------
+    K_P : float or array_like
+        Stiffness [N m/rad]: scalar, diagonal (7,) or SPD (7, 7) (:func:`as_gain`).
+    K_D : float or array_like
+        Damping [N m s/rad], likewise.
+    """
+
+    def __init__(self, K_P=PD_STIFFNESS, K_D=PD_DAMPING):
+        self.K_P, self.K_D = as_gain(K_P, "K_P"), as_gain(K_D, "K_D")
+
+    def _pd(self, q, dq, q_d, dq_d) -> np.ndarray:
+        return -self.K_P @ (q - q_d) - self.K_D @ (dq - dq_d)
+
+    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        """Torque [N m], shape (7,), clipped to the torque limits, for one control period.
+
+        Parameters
+        ----------
+        q, dq : array_like, shape (7,)
+            The robot's (measured or estimated) joint angles and velocities.
+        q_d, dq_d, ddq_d : array_like, shape (7,)
+            The reference at this instant.
+        """
+        q, dq = _state(q, dq)
+        q_d, dq_d, _ = _reference(q_d, dq_d, ddq_d)
+        return _clip(self._pd(q, dq, q_d, dq_d))
+
+
+class PDGravity(PD):
+    r"""PD plus the model's gravity, :math:`\tau = -K_P\tilde q - K_D\dot{\tilde q} + \hat G(q)`.
+
+    Parameters
+    ----------
+    model : DynamicsModel
+        Supplies :math:`\hat G`.
+    K_P, K_D
+        As for :class:`PD`.
+    """
+
+    def __init__(self, model: DynamicsModel, K_P=PD_STIFFNESS, K_D=PD_DAMPING):
+        super().__init__(K_P, K_D)
+        self.model = model
+
+    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        q, dq = _state(q, dq)
+        q_d, dq_d, _ = _reference(q_d, dq_d, ddq_d)
+        return _clip(self._pd(q, dq, q_d, dq_d) + self.model.gravity(q))
+
+
+class ComputedTorque(PD):
+    r"""Computed torque (inverse dynamics) control.
+
+    .. math:: \tau = \hat M(q)\,(\ddot q_d - K_D\dot{\tilde q} - K_P\tilde q)
+              + \hat C(q, \dot q)\dot q + \hat G(q)
+
+    With an exact model the error obeys :math:`\ddot{\tilde q} + K_D\dot{\tilde q}
+    + K_P\tilde q = 0`; a wrong model (a payload it does not know) leaves a
+    disturbance :math:`\hat M^{-1}` times the torque it misses.
+
+    Parameters
+    ----------
+    model : DynamicsModel
+        Supplies the inverse dynamics.
+    K_P : float or array_like
+        [1/s^2] (e.g. :math:`\omega^2`).
+    K_D : float or array_like
+        [1/s] (e.g. :math:`2\zeta\omega`).
+    """
+
+    def __init__(self, model: DynamicsModel, K_P=400.0, K_D=40.0):
+        super().__init__(K_P, K_D)
+        self.model = model
+
+    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        q, dq = _state(q, dq)
+        q_d, dq_d, ddq_d = _reference(q_d, dq_d, ddq_d)
+        v = ddq_d + self._pd(q, dq, q_d, dq_d)
+        return _clip(self.model.inverse_dynamics(q, dq, v))
+
+
+class AdaptiveController:
+    r"""Slotine-Li adaptive tracking control with an unknown point-mass payload.
+
+    See the module docstring for the law and its Lyapunov function.
+
+    Parameters
+    ----------
+    model : DynamicsModel
+        The arm without the payload (true or learned).
+    dt : float
+        Control period [s]: the adaptation integrates over it.
+    Lambda : float or array_like
+        Error-to-velocity gain [1/s], SPD.
+    K_D : float or array_like
+        Damping of the sliding variable [N m s/rad], SPD.
+    gamma : float
+        Adaptation gain, > 0 [kg^2/(N m)]: :math:`Y_m^\top s` is a power per kilogram.
+    m_hat : float
+        Initial mass estimate [kg], in ``[0, m_max]``.
+    m_max : float
+        Upper bound of the projection [kg], in (0, 3] (the rated payload).
+    adapt : bool
+        False freezes :math:`\hat m` (a fixed-model controller with the same gains).
+
+    Examples
+    --------
+    >>> from pandalab.dynamics import PandaModel
+    >>> with PandaModel() as model:
+    ...     ctrl = AdaptiveController(model, dt=1e-3)
+    ...     tau = ctrl.command(robot.Q_READY, np.zeros(7), robot.Q_READY, np.zeros(7),
+    ...                        np.zeros(7))
+    ...     bool(np.allclose(tau, model.gravity(robot.Q_READY)))
+    True
+    """
+
+    def __init__(self, model: DynamicsModel, dt: float, *, Lambda=10.0,
+                 K_D=(60.0, 60.0, 60.0, 60.0, 15.0, 15.0, 5.0), gamma: float = 20.0,
+                 m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True):
+        self.model = model
+        self.dt = as_positive(dt, "dt", 0.1)
+        self.Lambda, self.K_D = as_gain(Lambda, "Lambda"), as_gain(K_D, "K_D")
+        self.gamma = as_positive(gamma, "gamma", 1e6)
+        self.m_max = as_positive(m_max, "m_max", robot.RATED_PAYLOAD_KG)
+        self.m_hat = as_positive(m_hat, "m_hat", self.m_max, allow_zero=True)
+        self.adapt = bool(adapt)
+        # A model that computes Y_m itself does it faster (PandaModel: in C++).
+        self.regressor = getattr(model, "payload_regressor", point_mass_regressor)
+
+    def sliding(self, q, dq, q_d, dq_d) -> np.ndarray:
+        r""":math:`s = \dot{\tilde q} + \Lambda\tilde q` [rad/s], shape (7,)."""
+        return (dq - dq_d) + self.Lambda @ (q - q_d)
+
+    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        """Torque [N m] for this period; then :math:`\\hat m` advances by ``dt``.
+
+        Parameters are as for :meth:`PD.command`.
+        """
+        q, dq = _state(q, dq)
+        q_d, dq_d, ddq_d = _reference(q_d, dq_d, ddq_d)
+        q_err, dq_err = q - q_d, dq - dq_d
+        dq_r, ddq_r = dq_d - self.Lambda @ q_err, ddq_d - self.Lambda @ dq_err
+        s = dq_err + self.Lambda @ q_err
+        Y = self.regressor(q, dq, dq_r, ddq_r)
+        tau = (self.model.reference_torque(q, dq, dq_r, ddq_r) + Y * self.m_hat
+               - self.K_D @ s)
+        if self.adapt:
+            # Projection on [0, m_max]: clamping a scalar is the projection, and it
+            # only ever moves m_hat towards a true mass inside the interval.
+            self.m_hat = float(np.clip(self.m_hat - self.dt * self.gamma * (Y @ s),
+                                       0.0, self.m_max))
+        return _clip(tau)
+
+    def lyapunov(self, M, m_true: float, q, dq, q_d, dq_d) -> float:
+        r""":math:`V = \tfrac12 s^\top M s + \tfrac1{2\gamma}(\hat m - m)^2` (evaluation only).
+
+        Parameters
+        ----------
+        M : array_like, shape (7, 7)
+            The true mass matrix (with the payload) at ``q``.
+        m_true : float
+            The true payload [kg].
+        """
+        s = self.sliding(*_state(q, dq), *_reference(q_d, dq_d, np.zeros(N))[:2])
+        return float(0.5 * s @ np.asarray(M) @ s + 0.5 * (self.m_hat - m_true) ** 2 / self.gamma)
+
+
+class EstimatedPayloadModel:
+    r"""The arm's model plus the payload an adaptive controller currently estimates.
+
+    What a joint filter should predict with once the hand holds something: the
+    arm alone mispredicts the acceleration by the payload's torque, the filter
+    trusts that prediction, and its biased velocity estimate then biases the
+    adaptation (with 1 mrad encoder noise, 2 kg was estimated at the 3 kg bound).
+    With :math:`\hat m` from ``controller``,
+
+    .. math:: \ddot q = (M + \hat m J_p^	op J_p)^{-1}
+              \left(	au - c - G - \hat m J_p^	op(\dot J_p\dot q - g)ight).
+
+    Parameters
+    ----------
+    model : DynamicsModel
+        The arm without the payload (needs ``mass_matrix`` and ``inverse_dynamics``).
+    controller : AdaptiveController
+        Supplies ``m_hat`` at each call.
+    """
+
+    def __init__(self, model: DynamicsModel, controller: AdaptiveController):
+        self.model, self.controller = model, controller
+
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Acceleration [rad/s^2] under ``tau`` [N m] with the estimated payload, shape (7,)."""
+        q, dq = _state(q, dq)
+        m = self.controller.m_hat
+        J, dJ = jacobian_and_derivative(q, dq)
+        Jp = J[:3]
+        M = self.model.mass_matrix(q) + m * Jp.T @ Jp
+        bias = self.model.inverse_dynamics(q, dq, np.zeros(N)) + m * Jp.T @ (
+            dJ[:3] @ dq - robot.GRAVITY)
+        return np.linalg.solve(M, as_vector(tau, "tau", N) - bias)
+
+
+# --------------------------------------------------------------------------- #
+# The loop
+# --------------------------------------------------------------------------- #
+
+@dataclass
+class RunLog:
+    """What happened in :func:`run`, one row per control period.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K,)
+        Time since the start [s].
+    q, dq : ndarray, shape (K, 7)
+        The true joint state (for evaluation and replays).
+    q_d, dq_d : ndarray, shape (K, 7)
+        The reference.
+    q_est : ndarray, shape (K, 7)
+        What the controller was given as q (reading or filter estimate).
+    tau : ndarray, shape (K, 7)
+        The commanded (clipped) torque [N m].
+    m_hat : ndarray, shape (K,)
+        The controller's mass estimate (NaN-free; zeros for non-adaptive laws).
+    V : ndarray, shape (K,) or None
+        The Lyapunov function, when a truth model was given.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    q_d: np.ndarray
+    dq_d: np.ndarray
+    q_est: np.ndarray
+    tau: np.ndarray
+    m_hat: np.ndarray
+    V: np.ndarray | None = field(default=None)
+
+    def tracking_rms(self) -> float:
+        """RMS over time and joints of the true tracking error :math:`q - q_d` [rad]."""
+        return float(np.sqrt(np.mean((self.q - self.q_d) ** 2)))
+
+    def max_error(self) -> float:
+        """Largest absolute tracking error of any joint [rad]."""
+        return float(np.abs(self.q - self.q_d).max())
+
+
+def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
+        truth=None, true_mass: float = 0.0) -> RunLog:
+    """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
+
+    Each period: read the joints (noisy, as configured in ``sim``), update
+    ``joint_filter`` if given and use its estimate, command the torque, step.
+
+    Parameters
+    ----------
+    sim : PandaSim
+        The world; its time step is the control period.
+    controller : PD, PDGravity, ComputedTorque or AdaptiveController
+    trajectory : JointTrajectory
+        The reference; held at its end after ``trajectory.duration``.
+    duration : float, optional
+        Simulated time [s]; default the trajectory's duration.
+    joint_filter : JointFilter, optional
+        Filters the readings (predicts with the commanded torque).
+    truth : PandaModel, optional
+        The true arm with its payload: when given with an adaptive controller, V
+        is recorded (evaluation only; the controller never sees it).
+    true_mass : float
+        The true payload for V [kg].
+
+    Returns
+    -------
+    RunLog
+    """
+    duration = trajectory.duration if duration is None else as_positive(duration, "duration",
+                                                                         3600.0)
+    steps = int(round(duration / sim.dt))
+    t = np.arange(steps) * sim.dt
+    q_d, dq_d, ddq_d = trajectory.sample_many(t)
+    log = {k: np.empty((steps, N)) for k in ("q", "dq", "q_est", "tau")}
+    m_hat = np.zeros(steps)
+    record_v = truth is not None and isinstance(controller, AdaptiveController)
+    V = np.empty(steps) if record_v else None
+    for k in range(steps):
+        reading = sim.read_joints()
+        q, dq = reading.q, reading.dq
+        if joint_filter is not None:
+            joint_filter.update(q)
+            q, dq = joint_filter.q, joint_filter.dq
+        log["q"][k], log["dq"][k] = sim.q, sim.dq
+        if record_v:
+            V[k] = controller.lyapunov(truth.mass_matrix(sim.q), true_mass, sim.q, sim.dq,
+                                       q_d[k], dq_d[k])
+        tau = controller.command(q, dq, q_d[k], dq_d[k], ddq_d[k])
+        m_hat[k] = getattr(controller, "m_hat", 0.0)
+        log["q_est"][k], log["tau"][k] = q, tau
+        if joint_filter is not None:
+            joint_filter.predict(tau)
+        sim.step(tau)
+    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V)
