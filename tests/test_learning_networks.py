@@ -419,3 +419,13 @@ def test_truncated_or_random_files_are_rejected(tmp_path, rng):
 def test_save_checkpoint_rejects_other_modules(tmp_path):
     with pytest.raises(ValueError, match="GravityNet or MassNet, got Linear"):
         nw.save_checkpoint(tmp_path / "x.pt", torch.nn.Linear(2, 2))
+
+
+def test_learned_reference_torque_is_m_ddq_r_plus_c_dq_r_plus_g(rng):
+    torch.manual_seed(0)
+    model = nw.LearnedModel(nw.GravityNet(hidden=(8,)), nw.MassNet(hidden=(8,)))
+    q = robot.Q_READY + 0.1
+    dq, dq_r, ddq_r = rng.normal(size=(3, 7))
+    expected = (model.mass_matrix(q) @ ddq_r + model.coriolis(q, dq) @ dq_r
+                + model.gravity(q))
+    np.testing.assert_allclose(model.reference_torque(q, dq, dq_r, ddq_r), expected, atol=1e-12)

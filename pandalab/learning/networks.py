@@ -801,6 +801,16 @@ class LearnedModel:
         M, C = self._mass_and_coriolis(q, dq)
         return M @ ddq + C @ as_vector(dq, "dq", N) + self.gravity(q)
 
+    def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                         ddq_r: np.ndarray) -> np.ndarray:
+        r""":math:`\hat M\ddot q_r + \hat C(q, \dot q)\dot q_r + \hat G` [N m], shape (7,).
+
+        The model term of the adaptive law (:class:`pandalab.control.AdaptiveController`).
+        """
+        M, C = self._mass_and_coriolis(q, dq)
+        return (M @ as_vector(ddq_r, "ddq_r", N) + C @ as_vector(dq_r, "dq_r", N)
+                + self.gravity(q))
+
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         r""":math:`\ddot q = \hat M^{-1}(\tau - \hat C \dot q - \hat G)` [rad/s^2], shape (7,)."""
         tau = as_vector(tau, "tau", N)
