@@ -39,6 +39,7 @@ Every command is clipped to the Panda's torque limits, as the robot would.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -113,6 +114,13 @@ r"""Default joint damping [N m s/rad]. A damping torque acting on the last readi
 is stable in discrete time only while :math:`K_{D,j}\,\Delta t / M_{jj} < 2`;
 the wrist's :math:`M_{77}` is 0.007 kg m^2, so at 1 kHz joint 7 takes at most
 about 10 (this default keeps a factor of five)."""
+
+
+MAX_MASS_ESTIMATE = 10.0
+"""Largest upper bound of the mass projection [kg]."""
+
+FRICTION_SMOOTHING = 0.01
+"""Velocity [rad/s] over which the Coulomb compensation changes sign (tanh)."""
 
 
 def _state(q, dq) -> tuple[np.ndarray, np.ndarray]:
@@ -273,9 +281,15 @@ class AdaptiveController:
     m_hat : float
         Initial mass estimate [kg], in ``[0, m_max]``.
     m_max : float
-        Upper bound of the projection [kg], in (0, 3] (the rated payload).
+        Upper bound of the projection [kg], in (0, 10]; the default is the rated
+        payload (3 kg); a task that must notice a heavier object sets it higher.
     adapt : bool
         False freezes :math:`\hat m` (a fixed-model controller with the same gains).
+    coulomb : array_like, shape (7,), optional
+        Coulomb friction levels [N m] to compensate, as
+        :math:`\mu \odot \tanh(\dot q_d / v_\epsilon)` on the desired velocity
+        (:data:`FRICTION_SMOOTHING`); the law itself does not model friction, which
+        otherwise enters the adaptation as a disturbance.
 
     Examples
     --------
@@ -290,14 +304,18 @@ class AdaptiveController:
 
     def __init__(self, model: DynamicsModel, dt: float, *, Lambda=10.0,
                  K_D=(60.0, 60.0, 60.0, 60.0, 15.0, 15.0, 5.0), gamma: float = 20.0,
-                 m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True):
+                 m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True,
+                 coulomb=None):
         self.model = model
         self.dt = as_positive(dt, "dt", 0.1)
         self.Lambda, self.K_D = as_gain(Lambda, "Lambda"), as_gain(K_D, "K_D")
         self.gamma = as_positive(gamma, "gamma", 1e6)
-        self.m_max = as_positive(m_max, "m_max", robot.RATED_PAYLOAD_KG)
+        self.m_max = as_positive(m_max, "m_max", MAX_MASS_ESTIMATE)
         self.m_hat = as_positive(m_hat, "m_hat", self.m_max, allow_zero=True)
         self.adapt = bool(adapt)
+        self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
+        if self.coulomb is not None and np.any(self.coulomb < 0):
+            raise ValueError(f"coulomb must be >= 0, got {self.coulomb}")
         # A model that computes Y_m itself does it faster (PandaModel: in C++).
         self.regressor = getattr(model, "payload_regressor", point_mass_regressor)
 
@@ -318,6 +336,8 @@ class AdaptiveController:
         Y = self.regressor(q, dq, dq_r, ddq_r)
         tau = (self.model.reference_torque(q, dq, dq_r, ddq_r) + Y * self.m_hat
                - self.K_D @ s)
+        if self.coulomb is not None:
+            tau = tau + self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
         if self.adapt:
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
             # only ever moves m_hat towards a true mass inside the interval.
@@ -349,7 +369,8 @@ class EstimatedPayloadModel:
     With :math:`\hat m` from ``controller``,
 
     .. math:: \ddot q = (M + \hat m J_p^	op J_p)^{-1}
-              \left(	au - c - G - \hat m J_p^	op(\dot J_p\dot q - g)ight).
+              \left(	au - c - G - \hat m J_p^	op(\dot J_p\dot q - g)
+ight).
 
     Parameters
     ----------
@@ -398,6 +419,8 @@ class RunLog:
         The controller's mass estimate (NaN-free; zeros for non-adaptive laws).
     V : ndarray, shape (K,) or None
         The Lyapunov function, when a truth model was given.
+    recorded : ndarray, shape (K, d) or None
+        What ``record`` returned each period.
     """
 
     t: np.ndarray
@@ -409,6 +432,7 @@ class RunLog:
     tau: np.ndarray
     m_hat: np.ndarray
     V: np.ndarray | None = field(default=None)
+    recorded: np.ndarray | None = field(default=None)
 
     def tracking_rms(self) -> float:
         """RMS over time and joints of the true tracking error :math:`q - q_d` [rad]."""
@@ -420,7 +444,8 @@ class RunLog:
 
 
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
-        truth=None, true_mass: float = 0.0) -> RunLog:
+        truth=None, true_mass: float = 0.0,
+        record: Callable[[], np.ndarray] | None = None) -> RunLog:
     """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
 
     Each period: read the joints (noisy, as configured in ``sim``), update
@@ -442,6 +467,9 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         is recorded (evaluation only; the controller never sees it).
     true_mass : float
         The true payload for V [kg].
+    record : callable, optional
+        Called before each step; its (d,) results are kept in ``RunLog.recorded``
+        (e.g. an object's pose and the gripper opening, for a replay).
 
     Returns
     -------
@@ -456,6 +484,7 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     m_hat = np.zeros(steps)
     record_v = truth is not None and isinstance(controller, AdaptiveController)
     V = np.empty(steps) if record_v else None
+    recorded = [] if record is not None else None
     for k in range(steps):
         reading = sim.read_joints()
         q, dq = reading.q, reading.dq
@@ -463,6 +492,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
             joint_filter.update(q)
             q, dq = joint_filter.q, joint_filter.dq
         log["q"][k], log["dq"][k] = sim.q, sim.dq
+        if record is not None:
+            recorded.append(record())
         if record_v:
             V[k] = controller.lyapunov(truth.mass_matrix(sim.q), true_mass, sim.q, sim.dq,
                                        q_d[k], dq_d[k])
@@ -472,4 +503,5 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         if joint_filter is not None:
             joint_filter.predict(tau)
         sim.step(tau)
-    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V)
+    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V,
+                  None if record is None else np.array(recorded).reshape(steps, -1))

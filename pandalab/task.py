@@ -1,0 +1,519 @@
+r"""The demonstration: find a box with the hand camera, carry it around a wall to a goal.
+
+The scene (world frame at the robot's base, table top at z = 0):
+
+* the object, a red box of :data:`OBJECT_SIZE` and unknown mass, standing
+  upright and axis-aligned anywhere with x in :data:`OBJECT_REGION_X` and y in
+  :data:`OBJECT_REGION_Y`;
+* the goal, :data:`GOAL_XY` on the table, on the other side of
+* a wall (:data:`WALL_CENTRE`, :data:`WALL_SIZE`) that the straight joint-space
+  path from the object to the goal runs into.
+
+:func:`pick_and_place` runs the whole loop of the book on it: search views with
+the eye-in-hand camera, detections fused by the landmark filter, inverse
+kinematics for the grasp, RRT-Connect around the wall, timed trajectories, and the
+adaptive controller (on the learned arm model by default) estimating the object's
+mass once it is held, with noisy joint readings filtered by the Kalman filter and
+dry friction in every joint. The pipeline knows the scene's fixed parts (table,
+wall, goal) and the object's size and colour; it never reads the object's true
+position or mass, which only grade the result at the end.
+
+Failures end in the result, with a reason: the object not found, no plan, a grasp
+that closed on nothing, a mass estimate above the rated payload (the object is
+put back down), the object lost on the way.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pandalab import control, kinematics, perception, planning, robot, trajectory
+from pandalab._checks import as_positive, as_vector
+from pandalab.dynamics import PandaModel
+from pandalab.errors import IKError, PlanningError
+from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.sim import CameraConfig, PandaSim
+
+OBJECT_REGION_X = (0.40, 0.60)
+"""Where the object may stand, x [m]."""
+OBJECT_REGION_Y = (-0.30, -0.10)
+"""Where the object may stand, y [m]."""
+OBJECT_SIZE = (0.04, 0.04, 0.08)
+"""Edge lengths of the object [m]: known to the robot (its mass is not)."""
+OBJECT_COLOUR = (0.85, 0.1, 0.1, 1.0)
+"""RGBA of the object, which the detector looks for."""
+GOAL_XY = np.array([0.50, 0.30])
+"""Where the object is to be put down [m]."""
+WALL_CENTRE = (0.50, 0.05, 0.15)
+"""Centre of the wall between the region and the goal [m]."""
+WALL_SIZE = (0.30, 0.04, 0.30)
+"""Edge lengths of the wall [m]."""
+
+SEARCH_VIEWS = ((0.50, -0.20, 0.50), (0.42, -0.12, 0.55), (0.58, -0.28, 0.55))
+"""Camera positions of the search, each looking straight down [m]."""
+LOOK_AROUND = ((0.0, 0.0), (0.06, 0.0), (-0.06, 0.0), (0.0, 0.05), (0.0, -0.05))
+"""Offsets of joints 1 and 2 [rad] around a view that saw the object: detections
+from several poses average the pose-dependent bias, not only the pixel noise."""
+GRASP_DEPTH = 0.03
+"""How far below the object's top the grasp point goes [m]."""
+CLEARANCE = 0.10
+"""Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
+PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
+          "retreat")
+"""The phases of a pick and place, in order."""
+
+_FINGER_TOLERANCE = 0.004   # a finger closer than this inside the box's half width: empty
+
+
+@dataclass(frozen=True)
+class TaskOptions:
+    """How :func:`pick_and_place` runs; every field has the demonstration's default.
+
+    Attributes
+    ----------
+    model : {"learned", "true"}
+        The arm model of the controller and the joint filter: the networks of the
+        modeling chapter (:func:`pandalab.learning.pretrained.load`) or
+        :class:`~pandalab.dynamics.PandaModel`.
+    adaptive : bool
+        Adapt the mass estimate (False: the payload-free model throughout).
+    friction : {"dry", "none"}
+        Joint friction in the simulated world.
+    friction_compensation : bool
+        Feed forward the arm's identified Coulomb friction.
+    joint_noise_std : float
+        Encoder noise [rad].
+    depth_noise_std, rgb_noise_std : float
+        Camera noise [m], [0-255 levels].
+    speed : float
+        Fraction of the velocity and acceleration limits for the free motions.
+    planning_attempts : int
+        RRT-Connect attempts (new seeds) before a plan fails.
+    rated_payload : float
+        Heavier estimates are refused [kg].
+    """
+
+    model: str = "learned"
+    adaptive: bool = True
+    friction: str = "dry"
+    friction_compensation: bool = True
+    joint_noise_std: float = 1e-3
+    depth_noise_std: float = 0.005
+    rgb_noise_std: float = 5.0
+    speed: float = 0.5
+    planning_attempts: int = 3
+    rated_payload: float = robot.RATED_PAYLOAD_KG
+
+    def __post_init__(self):
+        _choice(self.model, "model", ("learned", "true"))
+        _choice(self.friction, "friction", ("dry", "none"))
+        as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
+        as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
+        as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
+        as_positive(self.speed, "speed", 1.0)
+        as_positive(self.rated_payload, "rated_payload", robot.RATED_PAYLOAD_KG)
+        if isinstance(self.planning_attempts, bool) or not isinstance(
+                self.planning_attempts, int) or not 1 <= self.planning_attempts <= 20:
+            raise ValueError(f"planning_attempts = {self.planning_attempts!r} must be an "
+                             "integer in [1, 20]")
+
+
+def _choice(value, name: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
+
+
+@dataclass
+class PhaseTiming:
+    """Simulated and wall-clock time spent in one phase [s]."""
+
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+
+
+@dataclass
+class TaskLog:
+    """Time series of a pick and place, one row per control period.
+
+    ``object_position`` and ``fingers`` are the simulator's truth, kept for the
+    replay and for grading; the pipeline decided on its own readings.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    q_d: np.ndarray
+    tau: np.ndarray
+    m_hat: np.ndarray
+    fingers: np.ndarray
+    object_position: np.ndarray
+    phase: np.ndarray            # index into PHASES of each row
+
+
+@dataclass
+class PickPlaceResult:
+    """What :func:`pick_and_place` did.
+
+    Attributes
+    ----------
+    success : bool
+        The object stands within 2 cm of the goal and the hand has let go.
+    reason : str or None
+        Why not, when ``success`` is False.
+    placement_error_m : float
+        Distance of the object's final position from :data:`GOAL_XY`, in the
+        table plane [m] (wherever it ended).
+    mass_estimate_kg : float
+        The controller's estimate when the object was put down (or when the run
+        stopped) [kg].
+    sim_time_s, wall_time_s : float
+        Simulated and wall-clock duration [s].
+    object_estimate : ndarray, shape (3,) or None
+        Where the camera put the object's centre [m].
+    object_estimate_error_m : float or None
+        Its distance from the true initial centre [m] (grading only).
+    phases : dict of str to PhaseTiming
+    log : TaskLog
+    """
+
+    success: bool
+    reason: str | None
+    placement_error_m: float
+    mass_estimate_kg: float
+    sim_time_s: float
+    wall_time_s: float
+    object_estimate: np.ndarray | None
+    object_estimate_error_m: float | None
+    phases: dict[str, PhaseTiming]
+    log: TaskLog = field(repr=False)
+
+    def summary(self) -> str:
+        """One line for a terminal or a notebook."""
+        outcome = "success" if self.success else f"failed: {self.reason}"
+        return (f"{outcome}; placement error {1e3 * self.placement_error_m:.1f} mm, "
+                f"mass estimate {self.mass_estimate_kg:.3f} kg, "
+                f"{self.sim_time_s:.1f} s simulated in {self.wall_time_s:.1f} s")
+
+
+class _AbortError(Exception):
+    """Internal: ends the run; its message becomes ``PickPlaceResult.reason``."""
+
+
+def hand_down(position) -> np.ndarray:
+    """Grasp pose at ``position`` [m] with the hand pointing down, fingers along y."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = as_vector(position, "position", 3)
+    return T
+
+
+def check_object_xy(object_xy) -> np.ndarray:
+    """``object_xy`` as a (2,) array inside the object region, or ValueError."""
+    xy = as_vector(object_xy, "object_xy", 2)
+    for i, (axis, (low, high)) in enumerate(zip("xy", (OBJECT_REGION_X, OBJECT_REGION_Y),
+                                                strict=True)):
+        if not low <= xy[i] <= high:
+            raise ValueError(f"object_xy[{i}] = {xy[i]:.3f} m ({axis}) is outside "
+                             f"[{low:.2f}, {high:.2f}]")
+    return xy
+
+
+class _PickAndPlace:
+    """One run: the world, the robot's software, and the log they write."""
+
+    def __init__(self, object_xy: np.ndarray, object_mass: float, seed: int,
+                 options: TaskOptions, progress: Callable[[str], None] | None):
+        self.options, self.seed, self.progress = options, seed, progress
+        camera = CameraConfig(depth_noise_std=options.depth_noise_std,
+                              rgb_noise_std=options.rgb_noise_std)
+        friction = None if options.friction == "none" else options.friction
+        self.sim = PandaSim(friction=friction, seed=seed, joint_noise_std=options.joint_noise_std,
+                            camera=camera)
+        self.sim.add_obstacle(WALL_CENTRE, WALL_SIZE, (0.6, 0.6, 0.65, 1.0))
+        self.box = self.sim.add_object([*object_xy, OBJECT_SIZE[2] / 2], object_mass,
+                                       size=OBJECT_SIZE, colour=OBJECT_COLOUR)
+        self.true_centre = self.sim.object_pose(self.box)[0]
+        # The robot's software from here on: its models, filters and map.
+        self.model = _arm_model(options.model)
+        self.controller = control.AdaptiveController(
+            self.model, self.sim.dt, m_max=2 * options.rated_payload, adapt=False,
+            coulomb=robot.coulomb_friction_levels() if options.friction_compensation else None)
+        self.joint_filter = JointFilter(
+            self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0, q0=self.sim.q,
+            model=control.EstimatedPayloadModel(self.model, self.controller))
+        self.checker = planning.CollisionChecker()
+        self.checker.add_box(WALL_CENTRE, WALL_SIZE)
+        self.rng = np.random.default_rng(seed)
+        self.logs: list[tuple[int, control.RunLog]] = []
+        self.phases = {name: PhaseTiming() for name in PHASES}
+        self.phase = 0
+        self.object_estimate: np.ndarray | None = None
+        self.mass_estimate = 0.0
+
+    def close(self) -> None:
+        self.sim.close()
+        self.checker.close()
+        if isinstance(self.model, PandaModel):
+            self.model.close()
+
+    # -- motion ---------------------------------------------------------------
+    def _enter(self, phase: str) -> None:
+        self.phase = PHASES.index(phase)
+        if self.progress is not None:
+            self.progress(phase)
+
+    def _follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
+        """Track ``traj``, then hold its end for ``hold`` seconds."""
+        start = time.perf_counter()
+        log = control.run(self.sim, self.controller, traj, duration=traj.duration + hold,
+                          joint_filter=self.joint_filter, record=self._record)
+        timing = self.phases[PHASES[self.phase]]
+        timing.sim_s += log.t[-1] + self.sim.dt
+        timing.wall_s += time.perf_counter() - start
+        self.logs.append((self.phase, log))
+
+    def _record(self) -> np.ndarray:
+        return np.r_[self.sim.object_pose(self.box)[0], self.sim.fingers]
+
+    def _hold(self, duration: float) -> None:
+        q = self._q_reference()
+        self._follow(trajectory.time_parameterize([q, q]), hold=duration)
+
+    def _q_reference(self) -> np.ndarray:
+        """Where the last trajectory ended (the reference, not the noisy estimate)."""
+        return self.logs[-1][1].q_d[-1] if self.logs else self.sim.q
+
+    def _move(self, path, speed: float | None = None) -> None:
+        self._follow(trajectory.time_parameterize(path, scale=speed or self.options.speed))
+
+    def _plan(self, q_goal: np.ndarray, what: str) -> list[np.ndarray]:
+        q_start = self._q_reference()
+        reasons = []
+        for _ in range(self.options.planning_attempts):
+            try:
+                path = planning.rrt_connect(q_start, q_goal, self.checker.is_free, rng=self.rng,
+                                            time_budget_s=10.0)
+                return planning.shortcut(path, self.checker.is_free, rng=self.rng)
+            except PlanningError as error:
+                reasons.append(error.reason)
+        raise _AbortError(f"no collision-free path {what} after "
+                         f"{self.options.planning_attempts} attempts ({', '.join(reasons)})")
+
+    def _ik(self, T: np.ndarray, what: str, frame: str = "grasp") -> np.ndarray:
+        try:
+            return kinematics.ik(T, self._q_reference(), frame=frame, rng=self.rng)
+        except IKError as error:
+            raise _AbortError(f"no inverse kinematics solution {what} "
+                             f"(residual {error.residual:.1e})") from error
+
+    def _straight(self, T: np.ndarray, speed: float = 0.2) -> None:
+        """Move the grasp point on a straight line to ``T`` (approach, lift, place)."""
+        try:
+            path = trajectory.cartesian_segment(self._q_reference(), T)
+        except IKError as error:
+            raise _AbortError(f"the straight-line motion has no IK solution ({error})") from error
+        self._move(path, speed)
+
+    # -- phases ---------------------------------------------------------------
+    def search(self) -> None:
+        self._enter("search")
+        for view in SEARCH_VIEWS:
+            q_view = self._ik(hand_down(view), "for a search view", frame="camera")
+            self._move(self._plan(q_view, "to a search view"))
+            if self._look_around(q_view):
+                return
+        raise _AbortError(f"object not found: no detection from {len(SEARCH_VIEWS)} search views")
+
+    def _look_around(self, q_view: np.ndarray) -> bool:
+        landmark = None
+        for offset in LOOK_AROUND:
+            q = q_view.copy()
+            q[:2] += offset
+            if not np.allclose(q, self._q_reference()):
+                self._move([self._q_reference(), q])
+            self._hold(0.1)
+            image = self.sim.camera_image()
+            detection = perception.detect(image, OBJECT_COLOUR)
+            if detection is None:
+                if landmark is None:
+                    return False              # nothing at the view's centre: next view
+                continue
+            T_camera = kinematics.fk(self.joint_filter.q, "camera")
+            if landmark is None:
+                p0 = perception.back_project(detection.u, detection.v, detection.depth,
+                                             image.K, T_camera)
+                landmark = LandmarkFilter(p0, sigma_p0=0.05, sigma_pixel=1.0,
+                                          sigma_depth=max(self.options.depth_noise_std, 1e-3))
+            else:
+                landmark.update(detection, image.K, T_camera)
+        top = landmark.p
+        self.object_estimate = top - np.array([0.0, 0.0, OBJECT_SIZE[2] / 2])
+        return True
+
+    def pick(self) -> None:
+        centre = self.object_estimate
+        self._enter("plan")
+        T_grasp = hand_down(centre + [0.0, 0.0, OBJECT_SIZE[2] / 2 - GRASP_DEPTH])
+        self.checker.fingers = robot.FINGER_OPENING_MAX
+        q_pre = self._ik(T_grasp @ _lift(CLEARANCE), "above the object")
+        path = self._plan(q_pre, "to the object")
+        self._enter("approach")
+        self._move(path)
+        self._straight(T_grasp)
+        self._enter("grasp")
+        self.sim.close_gripper()
+        self._hold(0.4)
+        if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:
+            raise _AbortError(f"grasp failed: the fingers closed to {2e3 * self.sim.fingers:.0f}"
+                              f" mm, narrower than the {1e3 * OBJECT_SIZE[1]:.0f} mm object")
+        self.controller.adapt = self.options.adaptive
+        self._enter("lift")
+        self._straight(T_grasp @ _lift(CLEARANCE))
+        self._hold(0.2)
+        self.mass_estimate = self.controller.m_hat
+        if self.mass_estimate > self.options.rated_payload:
+            self._put_back(T_grasp)
+
+    def _put_back(self, T_grasp: np.ndarray) -> None:
+        estimate = self.mass_estimate
+        self._straight(T_grasp @ _lift(0.003))
+        self._let_go()
+        raise _AbortError(f"the object is too heavy: estimated {estimate:.2f} kg, above the "
+                         f"rated payload of {self.options.rated_payload:.1f} kg; put back down")
+
+    def _let_go(self) -> None:
+        self.sim.open_gripper()
+        self._hold(0.3)
+        self.controller.adapt = False
+        self.controller.m_hat = 0.0
+        self._straight(hand_down(kinematics.fk(self._q_reference())[:3, 3] + [0, 0, CLEARANCE]))
+
+    def place(self) -> None:
+        self._enter("transfer")
+        T_hand = kinematics.fk(self._q_reference(), "hand")
+        box_id = self.checker.add_box(self.object_estimate + [0, 0, CLEARANCE], OBJECT_SIZE)
+        T_box = np.eye(4)
+        T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
+        self.checker.fingers = OBJECT_SIZE[1] / 2
+        self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
+        z_grasp = OBJECT_SIZE[2] - GRASP_DEPTH + 0.002     # 2 mm above the table
+        T_place = hand_down([*GOAL_XY, z_grasp])
+        q_pre = self._ik(T_place @ _lift(CLEARANCE), "above the goal")
+        self._move(self._plan(q_pre, "to the goal"))
+        self._check_held("on the way to the goal")
+        self._enter("place")
+        self._straight(T_place)
+        self._hold(0.2)
+        self.mass_estimate = self.controller.m_hat
+        self._check_held("at the goal")
+        self._enter("release")
+        self.sim.open_gripper()
+        self._hold(0.3)
+        self.controller.adapt = False
+        self.controller.m_hat = 0.0
+        self._enter("retreat")
+        self._straight(T_place @ _lift(CLEARANCE))
+
+    def _check_held(self, where: str) -> None:
+        if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:
+            raise _AbortError(f"the object slipped out of the grasp {where}")
+
+    # -- the record ------------------------------------------------------------
+    def result(self, reason: str | None, wall_s: float) -> PickPlaceResult:
+        log = self._log()
+        final = self.sim.object_pose(self.box)[0]
+        placement_error = float(np.linalg.norm(final[:2] - GOAL_XY))
+        success = reason is None and placement_error <= 0.02
+        if reason is None and not success:
+            reason = f"the object ended {1e2 * placement_error:.1f} cm from the goal"
+        estimate_error = (None if self.object_estimate is None
+                          else float(np.linalg.norm(self.object_estimate - self.true_centre)))
+        return PickPlaceResult(success, reason, placement_error, float(self.mass_estimate),
+                               float(self.sim.t), wall_s, self.object_estimate, estimate_error,
+                               self.phases, log)
+
+    def _log(self) -> TaskLog:
+        if not self.logs:
+            empty = np.empty((0, robot.N_JOINTS))
+            return TaskLog(np.empty(0), empty, empty, empty, np.empty(0), np.empty(0),
+                           np.empty((0, 3)), np.empty(0, dtype=int))
+        t0 = np.cumsum([0.0] + [log.t[-1] + self.sim.dt for _, log in self.logs[:-1]])
+        cat = np.concatenate
+        recorded = cat([log.recorded for _, log in self.logs])
+        return TaskLog(cat([log.t + t for (_, log), t in zip(self.logs, t0, strict=True)]),
+                       cat([log.q for _, log in self.logs]),
+                       cat([log.q_d for _, log in self.logs]),
+                       cat([log.tau for _, log in self.logs]),
+                       cat([log.m_hat for _, log in self.logs]),
+                       recorded[:, 3], recorded[:, :3],
+                       cat([np.full(len(log.t), phase) for phase, log in self.logs]))
+
+
+def _lift(height: float) -> np.ndarray:
+    """Right-multiplied on a hand-down pose: ``height`` [m] straight up (hand z is down)."""
+    T = np.eye(4)
+    T[2, 3] = -height
+    return T
+
+
+def _arm_model(name: str):
+    if name == "true":
+        return PandaModel()
+    from pandalab.learning import pretrained  # torch only when the learned model is used
+    return pretrained.load()
+
+
+def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,
+                   progress: Callable[[str], None] | None = None,
+                   **options) -> PickPlaceResult:
+    """Find the object, pick it up, carry it around the wall and put it down at the goal.
+
+    Parameters
+    ----------
+    object_xy : array_like, shape (2,)
+        Where the object stands [m], inside :data:`OBJECT_REGION_X` x
+        :data:`OBJECT_REGION_Y` (the pipeline never reads it).
+    object_mass : float
+        Its mass [kg], in (0, 10] (the pipeline never reads it either; above the
+        rated 3 kg it should refuse).
+    seed : int
+        Seeds the sensor noise, IK restarts and the planner: same seed, same run.
+    progress : callable, optional
+        Called with each phase's name as it starts.
+    **options
+        Fields of :class:`TaskOptions`.
+
+    Returns
+    -------
+    PickPlaceResult
+        Failures are results too (``success`` False, with a ``reason``).
+
+    Raises
+    ------
+    ValueError
+        A position outside the region, a mass outside (0, 10] kg, an unknown option.
+    """
+    xy = check_object_xy(object_xy)
+    mass = as_positive(object_mass, "object_mass", 10.0)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    unknown = sorted(set(options) - set(TaskOptions.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(unknown)}; valid options are "
+                         f"{', '.join(TaskOptions.__dataclass_fields__)}")
+    run = _PickAndPlace(xy, mass, int(seed), TaskOptions(**options), progress)
+    start = time.perf_counter()
+    reason = None
+    try:
+        run.search()
+        run.pick()
+        run.place()
+    except _AbortError as failure:
+        reason = str(failure)
+    try:
+        return run.result(reason, time.perf_counter() - start)
+    finally:
+        run.close()
