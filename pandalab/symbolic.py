@@ -914,8 +914,8 @@ class LyapunovAnalysis:
     r"""A control law, its closed loop, and a Lyapunov candidate's derivative along it.
 
     The closed loop is :math:`M(q)\,\ddot q = f` with ``f = M_ddq`` (that is,
-    :math:`\tau - C\dot q - G`) and :math:`\dot x = ` ``rates[x]`` for every other
-    symbol that changes in time (:math:`q`, :math:`q_d`, :math:`\dot q_d`,
+    :math:`\tau - C\dot q - G`), and the rate :math:`\dot x` is ``rates[x]`` for every
+    other symbol that changes in time (:math:`q`, :math:`q_d`, :math:`\dot q_d`,
     :math:`\hat a`). ``V_dot`` is :math:`\dot V = \sum_x \partial V/\partial x\,\dot x`
     along it, expanded; ``claim`` is what the proof arrives at.
     Built by :func:`pd_gravity_lyapunov`, :func:`adaptive_pd_gravity_lyapunov`,
