@@ -10,6 +10,7 @@ parts:
       - file: modeling/panda-in-pybullet
       - file: modeling/euler-lagrange-sympy
       - file: modeling/learning-gravity
+      - file: modeling/learning-mass
   - caption: Perception & Planning
     chapters:
       - file: perception-planning/index
@@ -20,6 +21,7 @@ parts:
   - caption: Control
     chapters:
       - file: control/index
+      - file: control/lyapunov-design
   - caption: Integration
     chapters:
       - file: integration/index
