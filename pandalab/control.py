@@ -274,8 +274,17 @@ class AdaptiveController:
         Control period [s]: the adaptation integrates over it.
     Lambda : float or array_like
         Error-to-velocity gain [1/s], SPD.
-    K_D : float or array_like
-        Damping of the sliding variable [N m s/rad], SPD.
+    K_D : float or array_like, optional
+        A constant damping of the sliding variable [N m s/rad], SPD. The default
+        None scales it with the model's inertia, :math:`K_D(q) = \kappa \hat M(q)`
+        (SPD whenever :math:`\hat M` is; :math:`\dot V = -s^\top K_D(q) s` still
+        holds): every mode of the arm is then damped at the rate :math:`\kappa`.
+        A constant diagonal gain is not safe at 1 kHz: the light wrist modes make
+        :math:`\Delta t\,\lambda_{\max}(M^{-1}K_D)` exceed 2, the stability limit of
+        a damping that acts on the last reading, in parts of the workspace (4.4 for
+        diag(60, 60, 60, 60, 15, 15, 5) over 1000 random configurations).
+    damping : float
+        :math:`\kappa` [1/s], when ``K_D`` is None.
     gamma : float
         Adaptation gain, > 0 [kg^2/(N m)]: :math:`Y_m^\top s` is a power per kilogram.
     m_hat : float
@@ -290,6 +299,11 @@ class AdaptiveController:
         :math:`\mu \odot \tanh(\dot q_d / v_\epsilon)` on the desired velocity
         (:data:`FRICTION_SMOOTHING`); the law itself does not model friction, which
         otherwise enters the adaptation as a disturbance.
+    rest_speed : float
+        Adaptation pauses while :math:`\|\dot q_d\| \le` ``rest_speed`` [rad/s]:
+        an arm held still by static friction rests anywhere in the friction band,
+        and the error it leaves would be integrated into :math:`\hat m` as if it
+        were payload (0: always adapt).
 
     Examples
     --------
@@ -303,16 +317,19 @@ class AdaptiveController:
     """
 
     def __init__(self, model: DynamicsModel, dt: float, *, Lambda=10.0,
-                 K_D=(60.0, 60.0, 60.0, 60.0, 15.0, 15.0, 5.0), gamma: float = 20.0,
+                 K_D=None, damping: float = 30.0, gamma: float = 20.0,
                  m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True,
-                 coulomb=None):
+                 coulomb=None, rest_speed: float = 0.0):
         self.model = model
         self.dt = as_positive(dt, "dt", 0.1)
-        self.Lambda, self.K_D = as_gain(Lambda, "Lambda"), as_gain(K_D, "K_D")
+        self.Lambda = as_gain(Lambda, "Lambda")
+        self.K_D = None if K_D is None else as_gain(K_D, "K_D")
+        self.damping = as_positive(damping, "damping", 1.0 / self.dt)
         self.gamma = as_positive(gamma, "gamma", 1e6)
         self.m_max = as_positive(m_max, "m_max", MAX_MASS_ESTIMATE)
         self.m_hat = as_positive(m_hat, "m_hat", self.m_max, allow_zero=True)
         self.adapt = bool(adapt)
+        self.rest_speed = as_positive(rest_speed, "rest_speed", 1.0, allow_zero=True)
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         if self.coulomb is not None and np.any(self.coulomb < 0):
             raise ValueError(f"coulomb must be >= 0, got {self.coulomb}")
@@ -322,6 +339,12 @@ class AdaptiveController:
     def sliding(self, q, dq, q_d, dq_d) -> np.ndarray:
         r""":math:`s = \dot{\tilde q} + \Lambda\tilde q` [rad/s], shape (7,)."""
         return (dq - dq_d) + self.Lambda @ (q - q_d)
+
+    def damping_gain(self, q: np.ndarray) -> np.ndarray:
+        r""":math:`K_D` at ``q`` [N m s/rad], shape (7, 7): constant or :math:`\kappa\hat M(q)`."""
+        if self.K_D is not None:
+            return self.K_D
+        return self.damping * self.model.mass_matrix(q)
 
     def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
         """Torque [N m] for this period; then :math:`\\hat m` advances by ``dt``.
@@ -335,10 +358,11 @@ class AdaptiveController:
         s = dq_err + self.Lambda @ q_err
         Y = self.regressor(q, dq, dq_r, ddq_r)
         tau = (self.model.reference_torque(q, dq, dq_r, ddq_r) + Y * self.m_hat
-               - self.K_D @ s)
+               - self.damping_gain(q) @ s)
         if self.coulomb is not None:
             tau = tau + self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
-        if self.adapt:
+        if self.adapt and (self.rest_speed == 0.0
+                           or dq_d @ dq_d > self.rest_speed * self.rest_speed):
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
             # only ever moves m_hat towards a true mass inside the interval.
             self.m_hat = float(np.clip(self.m_hat - self.dt * self.gamma * (Y @ s),
@@ -377,7 +401,11 @@ ight).
     model : DynamicsModel
         The arm without the payload (needs ``mass_matrix`` and ``inverse_dynamics``).
     controller : AdaptiveController
-        Supplies ``m_hat`` at each call.
+        Supplies ``m_hat`` at each call, and the Coulomb levels it compensates
+        (if any): the prediction takes the same friction off the torque,
+        :math:`\mu \odot \tanh(\dot q / v_\epsilon)` at the estimated velocity,
+        or it would predict the compensation as acceleration (in the wrist,
+        0.15 N m on 0.007 kg m^2 is 20 rad/s^2).
     """
 
     def __init__(self, model: DynamicsModel, controller: AdaptiveController):
@@ -392,7 +420,10 @@ ight).
         M = self.model.mass_matrix(q) + m * Jp.T @ Jp
         bias = self.model.inverse_dynamics(q, dq, np.zeros(N)) + m * Jp.T @ (
             dJ[:3] @ dq - robot.GRAVITY)
-        return np.linalg.solve(M, as_vector(tau, "tau", N) - bias)
+        tau = as_vector(tau, "tau", N)
+        if self.controller.coulomb is not None:
+            tau = tau - self.controller.coulomb * np.tanh(dq / FRICTION_SMOOTHING)
+        return np.linalg.solve(M, tau - bias)
 
 
 # --------------------------------------------------------------------------- #

@@ -77,15 +77,22 @@ def colour_mask(rgb: np.ndarray, colour, tolerance: float = 0.08,
 
 
 def detect(image: CameraImage, colour, *, tolerance: float = 0.08,
-           min_pixels: int = 6) -> Detection | None:
+           min_pixels: int = 6, nearest_face: float | None = None) -> Detection | None:
     """Find the largest blob of ``colour`` in an RGB-D image.
 
     Returns None when no blob of at least ``min_pixels`` pixels is seen: no
     detection is not a measurement, and the filters must skip their update.
     A partly occluded object is still detected from its visible pixels.
+
+    ``nearest_face`` [m] keeps only the blob's pixels within that depth of its
+    nearest ones (their 10th percentile), which seen from above is the top
+    face: the sides a camera off the object's axis also sees would pull the
+    centroid towards them (1.7-3.6 mm for the 4 cm box of the perception chapter).
     """
     if min_pixels < 1:
         raise ValueError(f"min_pixels = {min_pixels} must be >= 1")
+    if nearest_face is not None and not (np.isfinite(nearest_face) and nearest_face > 0):
+        raise ValueError(f"nearest_face = {nearest_face} must be a positive depth [m]")
     mask = colour_mask(image.rgb, colour, tolerance)
     labels, n = ndimage.label(mask)
     if n == 0:
@@ -95,6 +102,9 @@ def detect(image: CameraImage, colour, *, tolerance: float = 0.08,
     if sizes[best - 1] < min_pixels:
         return None
     blob = labels == best
+    if nearest_face is not None:
+        depths = np.where(blob, image.depth, np.inf)
+        blob &= depths <= np.percentile(image.depth[blob], 10) + nearest_face
     rows, cols = np.nonzero(blob)
     depth = float(np.median(image.depth[rows, cols]))
     return Detection(float(cols.mean() + 0.5), float(rows.mean() + 0.5), depth, int(blob.sum()),

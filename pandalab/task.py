@@ -58,8 +58,12 @@ SEARCH_VIEWS = ((0.50, -0.20, 0.50), (0.42, -0.12, 0.55), (0.58, -0.28, 0.55))
 LOOK_AROUND = ((0.0, 0.0), (0.06, 0.0), (-0.06, 0.0), (0.0, 0.05), (0.0, -0.05))
 """Offsets of joints 1 and 2 [rad] around a view that saw the object: detections
 from several poses average the pose-dependent bias, not only the pixel noise."""
-GRASP_DEPTH = 0.03
-"""How far below the object's top the grasp point goes [m]."""
+TOP_FACE_BAND = 0.02
+"""Depth band of the pixels taken as the object's top face [m] (4 sigma of the
+default depth noise; the box's sides span its 8 cm height)."""
+GRASP_DEPTH = OBJECT_SIZE[2] / 2
+"""How far below the object's top the grasp point goes [m]: to its centre, where
+the controller's payload model (a point mass at the grasp point) puts its mass."""
 CLEARANCE = 0.10
 """Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
@@ -71,7 +75,7 @@ _FINGER_TOLERANCE = 0.004   # a finger closer than this inside the box's half wi
 
 @dataclass(frozen=True)
 class TaskOptions:
-    """How :func:`pick_and_place` runs; every field has the demonstration's default.
+    r"""How :func:`pick_and_place` runs; every field has the demonstration's default.
 
     Attributes
     ----------
@@ -81,6 +85,8 @@ class TaskOptions:
         :class:`~pandalab.dynamics.PandaModel`.
     adaptive : bool
         Adapt the mass estimate (False: the payload-free model throughout).
+    adaptation_gain : float
+        :math:`\gamma` of the adaptive law: faster against noisier.
     friction : {"dry", "none"}
         Joint friction in the simulated world.
     friction_compensation : bool
@@ -99,6 +105,7 @@ class TaskOptions:
 
     model: str = "learned"
     adaptive: bool = True
+    adaptation_gain: float = 5.0
     friction: str = "dry"
     friction_compensation: bool = True
     joint_noise_std: float = 1e-3
@@ -115,6 +122,7 @@ class TaskOptions:
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
         as_positive(self.speed, "speed", 1.0)
+        as_positive(self.adaptation_gain, "adaptation_gain", 1e4)
         as_positive(self.rated_payload, "rated_payload", robot.RATED_PAYLOAD_KG)
         if isinstance(self.planning_attempts, bool) or not isinstance(
                 self.planning_attempts, int) or not 1 <= self.planning_attempts <= 20:
@@ -239,7 +247,8 @@ class _PickAndPlace:
         # The robot's software from here on: its models, filters and map.
         self.model = _arm_model(options.model)
         self.controller = control.AdaptiveController(
-            self.model, self.sim.dt, m_max=2 * options.rated_payload, adapt=False,
+            self.model, self.sim.dt, gamma=options.adaptation_gain, m_max=2 * options.rated_payload,
+            adapt=False, rest_speed=0.01,
             coulomb=robot.coulomb_friction_levels() if options.friction_compensation else None)
         self.joint_filter = JointFilter(
             self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0, q0=self.sim.q,
@@ -336,7 +345,7 @@ class _PickAndPlace:
                 self._move([self._q_reference(), q])
             self._hold(0.1)
             image = self.sim.camera_image()
-            detection = perception.detect(image, OBJECT_COLOUR)
+            detection = perception.detect(image, OBJECT_COLOUR, nearest_face=TOP_FACE_BAND)
             if detection is None:
                 if landmark is None:
                     return False              # nothing at the view's centre: next view
@@ -404,10 +413,13 @@ class _PickAndPlace:
         q_pre = self._ik(T_place @ _lift(CLEARANCE), "above the goal")
         self._move(self._plan(q_pre, "to the goal"))
         self._check_held("on the way to the goal")
+        # The estimate above the goal, before the table takes any of the weight:
+        # contact forces are not payload, so the adaptation stops here.
+        self.mass_estimate = self.controller.m_hat
+        self.controller.adapt = False
         self._enter("place")
         self._straight(T_place)
         self._hold(0.2)
-        self.mass_estimate = self.controller.m_hat
         self._check_held("at the goal")
         self._enter("release")
         self.sim.open_gripper()

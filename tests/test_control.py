@@ -57,7 +57,7 @@ def test_as_gain_rejects_what_is_not_spd(K, match):
 
 @pytest.mark.parametrize("kwargs", [dict(gamma=-1.0), dict(gamma=0.0), dict(Lambda=-1.0),
                                     dict(K_D=np.eye(7) - 2 * np.eye(7)[0]), dict(m_hat=3.5),
-                                    dict(m_max=4.0)])
+                                    dict(m_max=11.0), dict(damping=2000.0)])
 def test_adaptive_controller_rejects_bad_parameters(model, kwargs):
     with pytest.raises(ValueError):
         control.AdaptiveController(model, 1e-3, **kwargs)
