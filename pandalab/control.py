@@ -317,7 +317,7 @@ class AdaptiveController:
     """
 
     def __init__(self, model: DynamicsModel, dt: float, *, Lambda=10.0,
-                 K_D=None, damping: float = 30.0, gamma: float = 20.0,
+                 K_D=None, damping: float = 30.0, gamma: float = 5.0,
                  m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True,
                  coulomb=None, rest_speed: float = 0.0):
         self.model = model

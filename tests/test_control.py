@@ -186,8 +186,8 @@ def test_run_with_noise_and_the_joint_filter(model, motion):
         log = control.run(sim, ctrl, motion, joint_filter=jf, duration=motion.duration + 1.0)
     n = len(log.t)
     assert log.q.shape == log.q_est.shape == log.tau.shape == (n, 7) and log.V is None
-    assert log.tracking_rms() < 2e-3
-    assert abs(log.m_hat[-1] - 1.0) < 0.05
+    assert log.tracking_rms() < 5e-3
+    assert abs(log.m_hat[-1] - 1.0) < 0.02
 
 
 def test_estimated_payload_model_predicts_with_the_current_estimate(model, rng):
