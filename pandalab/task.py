@@ -66,6 +66,8 @@ GRASP_DEPTH = OBJECT_SIZE[2] / 2
 the controller's payload model (a point mass at the grasp point) puts its mass."""
 CLEARANCE = 0.10
 """Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
+IK_ATTEMPTS = 5
+"""IK solutions tried (from the current pose, then from random ones) for a free one."""
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
           "retreat")
 """The phases of a pick and place, in order."""
@@ -101,6 +103,11 @@ class TaskOptions:
         RRT-Connect attempts (new seeds) before a plan fails.
     rated_payload : float
         Heavier estimates are refused [kg].
+    object_friction : float
+        Friction coefficient of the object's surfaces, part of the scene: a
+        slippery object slips out of the grasp.
+    gui : bool
+        Show PyBullet's window.
     """
 
     model: str = "learned"
@@ -114,6 +121,8 @@ class TaskOptions:
     speed: float = 0.5
     planning_attempts: int = 3
     rated_payload: float = robot.RATED_PAYLOAD_KG
+    object_friction: float = 1.0
+    gui: bool = False
 
     def __post_init__(self):
         _choice(self.model, "model", ("learned", "true"))
@@ -124,6 +133,7 @@ class TaskOptions:
         as_positive(self.speed, "speed", 1.0)
         as_positive(self.adaptation_gain, "adaptation_gain", 1e4)
         as_positive(self.rated_payload, "rated_payload", robot.RATED_PAYLOAD_KG)
+        as_positive(self.object_friction, "object_friction", 10.0)
         if isinstance(self.planning_attempts, bool) or not isinstance(
                 self.planning_attempts, int) or not 1 <= self.planning_attempts <= 20:
             raise ValueError(f"planning_attempts = {self.planning_attempts!r} must be an "
@@ -147,7 +157,8 @@ class PhaseTiming:
 class TaskLog:
     """Time series of a pick and place, one row per control period.
 
-    ``object_position`` and ``fingers`` are the simulator's truth, kept for the
+    ``object_position``, ``object_quaternion`` (xyzw) and ``fingers`` (the opening of
+    each finger [m]) are the simulator's truth, kept for the
     replay and for grading; the pipeline decided on its own readings.
     """
 
@@ -158,6 +169,7 @@ class TaskLog:
     m_hat: np.ndarray
     fingers: np.ndarray
     object_position: np.ndarray
+    object_quaternion: np.ndarray
     phase: np.ndarray            # index into PHASES of each row
 
 
@@ -197,6 +209,14 @@ class PickPlaceResult:
     object_estimate_error_m: float | None
     phases: dict[str, PhaseTiming]
     log: TaskLog = field(repr=False)
+
+    def replay_boxes(self) -> list[dict]:
+        """The wall and the object as keyword arguments of :class:`pandalab.viz.BoxTrack`."""
+        return [dict(name="wall", size=WALL_SIZE, colour=(0.6, 0.6, 0.65),
+                     positions=np.asarray(WALL_CENTRE)),
+                dict(name="object", size=OBJECT_SIZE, colour=OBJECT_COLOUR[:3],
+                     positions=self.log.object_position,
+                     quaternions=self.log.object_quaternion)]
 
     def summary(self) -> str:
         """One line for a terminal or a notebook."""
@@ -238,11 +258,12 @@ class _PickAndPlace:
         camera = CameraConfig(depth_noise_std=options.depth_noise_std,
                               rgb_noise_std=options.rgb_noise_std)
         friction = None if options.friction == "none" else options.friction
-        self.sim = PandaSim(friction=friction, seed=seed, joint_noise_std=options.joint_noise_std,
-                            camera=camera)
+        self.sim = PandaSim(gui=options.gui, friction=friction, seed=seed,
+                            joint_noise_std=options.joint_noise_std, camera=camera)
         self.sim.add_obstacle(WALL_CENTRE, WALL_SIZE, (0.6, 0.6, 0.65, 1.0))
         self.box = self.sim.add_object([*object_xy, OBJECT_SIZE[2] / 2], object_mass,
-                                       size=OBJECT_SIZE, colour=OBJECT_COLOUR)
+                                       size=OBJECT_SIZE, colour=OBJECT_COLOUR,
+                                       lateral_friction=options.object_friction)
         self.true_centre = self.sim.object_pose(self.box)[0]
         # The robot's software from here on: its models, filters and map.
         self.model = _arm_model(options.model)
@@ -259,6 +280,7 @@ class _PickAndPlace:
         self.logs: list[tuple[int, control.RunLog]] = []
         self.phases = {name: PhaseTiming() for name in PHASES}
         self.phase = 0
+        self._phase_start: float | None = None
         self.object_estimate: np.ndarray | None = None
         self.mass_estimate = 0.0
 
@@ -270,22 +292,28 @@ class _PickAndPlace:
 
     # -- motion ---------------------------------------------------------------
     def _enter(self, phase: str) -> None:
+        self._close_phase()
         self.phase = PHASES.index(phase)
         if self.progress is not None:
             self.progress(phase)
 
+    def _close_phase(self) -> None:
+        """Charge the wall-clock time since the last phase change to that phase."""
+        now = time.perf_counter()
+        if self._phase_start is not None:    # None before the first phase (the set-up)
+            self.phases[PHASES[self.phase]].wall_s += now - self._phase_start
+        self._phase_start = now
+
     def _follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
         """Track ``traj``, then hold its end for ``hold`` seconds."""
-        start = time.perf_counter()
         log = control.run(self.sim, self.controller, traj, duration=traj.duration + hold,
                           joint_filter=self.joint_filter, record=self._record)
-        timing = self.phases[PHASES[self.phase]]
-        timing.sim_s += log.t[-1] + self.sim.dt
-        timing.wall_s += time.perf_counter() - start
+        self.phases[PHASES[self.phase]].sim_s += log.t[-1] + self.sim.dt
         self.logs.append((self.phase, log))
 
     def _record(self) -> np.ndarray:
-        return np.r_[self.sim.object_pose(self.box)[0], self.sim.fingers]
+        position, quaternion = self.sim.object_pose(self.box)
+        return np.r_[position, quaternion, self.sim.fingers]
 
     def _hold(self, duration: float) -> None:
         q = self._q_reference()
@@ -312,11 +340,20 @@ class _PickAndPlace:
                          f"{self.options.planning_attempts} attempts ({', '.join(reasons)})")
 
     def _ik(self, T: np.ndarray, what: str, frame: str = "grasp") -> np.ndarray:
-        try:
-            return kinematics.ik(T, self._q_reference(), frame=frame, rng=self.rng)
-        except IKError as error:
-            raise _AbortError(f"no inverse kinematics solution {what} "
-                             f"(residual {error.residual:.1e})") from error
+        """A collision-free IK solution near the current reference (restarts if needed)."""
+        q0, residual = self._q_reference(), None
+        for _ in range(IK_ATTEMPTS):
+            try:
+                q = kinematics.ik(T, q0, frame=frame, rng=self.rng)
+            except IKError as error:
+                residual = error.residual
+            else:
+                if self.checker.is_free(q):
+                    return q
+            q0 = kinematics.Q_MIDDLE + self.rng.uniform(-0.5, 0.5, robot.N_JOINTS)
+        found = ("only solutions in collision" if residual is None
+                 else f"residual {residual:.1e}")
+        raise _AbortError(f"no collision-free inverse kinematics solution {what} ({found})")
 
     def _straight(self, T: np.ndarray, speed: float = 0.2) -> None:
         """Move the grasp point on a straight line to ``T`` (approach, lift, place)."""
@@ -435,6 +472,7 @@ class _PickAndPlace:
 
     # -- the record ------------------------------------------------------------
     def result(self, reason: str | None, wall_s: float) -> PickPlaceResult:
+        self._close_phase()
         log = self._log()
         final = self.sim.object_pose(self.box)[0]
         placement_error = float(np.linalg.norm(final[:2] - GOAL_XY))
@@ -451,7 +489,7 @@ class _PickAndPlace:
         if not self.logs:
             empty = np.empty((0, robot.N_JOINTS))
             return TaskLog(np.empty(0), empty, empty, empty, np.empty(0), np.empty(0),
-                           np.empty((0, 3)), np.empty(0, dtype=int))
+                           np.empty((0, 3)), np.empty((0, 4)), np.empty(0, dtype=int))
         t0 = np.cumsum([0.0] + [log.t[-1] + self.sim.dt for _, log in self.logs[:-1]])
         cat = np.concatenate
         recorded = cat([log.recorded for _, log in self.logs])
@@ -460,7 +498,7 @@ class _PickAndPlace:
                        cat([log.q_d for _, log in self.logs]),
                        cat([log.tau for _, log in self.logs]),
                        cat([log.m_hat for _, log in self.logs]),
-                       recorded[:, 3], recorded[:, :3],
+                       recorded[:, 7], recorded[:, :3], recorded[:, 3:7],
                        cat([np.full(len(log.t), phase) for phase, log in self.logs]))
 
 

@@ -1,0 +1,125 @@
+"""The arm model the modeling chapter learns, trained once and shipped with the package.
+
+The control and integration chapters run their controllers on learned
+networks. Training them inside those chapters would cost minutes each time, so
+:func:`train` runs the modeling chapter's experiments and training once, seeded,
+and writes the two checkpoints into ``pandalab/data/learned/``;
+:func:`load` reads them. Regenerate them with ``python -m pandalab train`` after
+changing the networks or the experiments (the checkpoints' format version and
+shape checks refuse stale files).
+
+The experiments are run as a robot in a lab would run them, with dry friction
+in the joints and its compensation (two-sided rests for the gravity labels,
+Coulomb-subtracted probes for the mass matrix): the learned model is then the
+rigid-body part of the dynamics, and friction is compensated separately.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pandalab import dynamics
+from pandalab.errors import CheckpointError
+from pandalab.learning import experiments, networks
+
+DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "learned"
+"""Where the shipped checkpoints live."""
+GRAVITY_FILE, MASS_FILE, REPORT_FILE = "gravity.pt", "mass.pt", "report.json"
+
+
+def load(directory: os.PathLike | str = DATA_DIR) -> networks.LearnedModel:
+    """The learned arm model: :class:`~pandalab.learning.networks.LearnedModel`.
+
+    Raises
+    ------
+    CheckpointError
+        A missing, stale or corrupt checkpoint, with how to regenerate it.
+    """
+    directory = Path(directory)
+    nets = []
+    for name, cls in ((GRAVITY_FILE, networks.GravityNet), (MASS_FILE, networks.MassNet)):
+        path = directory / name
+        if not path.is_file():
+            raise CheckpointError(path, "a checkpoint", "no file: run `python -m pandalab train`")
+        nets.append(networks.load_checkpoint(path, cls))
+    return networks.LearnedModel(gravity_net=nets[0], mass_net=nets[1])
+
+
+def report(directory: os.PathLike | str = DATA_DIR) -> dict:
+    """What :func:`train` measured when it wrote the checkpoints (sizes, errors, times)."""
+    return json.loads((Path(directory) / REPORT_FILE).read_text())
+
+
+def train(directory: os.PathLike | str = DATA_DIR, *, seed: int = 0, n_gravity: int = 1500,
+          n_mass: int = 1500, n_test: int = 500, progress: bool = True) -> dict:
+    """Collect, train, grade on held-out configurations, and write the checkpoints.
+
+    Parameters
+    ----------
+    directory : path-like
+        Output folder (created if missing).
+    seed : int
+        Seeds the experiments and the training.
+    n_gravity, n_mass : int
+        Rest samples and probed configurations.
+    n_test : int
+        Held-out configurations for grading against the true model.
+    progress : bool
+        Progress bars.
+
+    Returns
+    -------
+    dict
+        The report also written to ``report.json``.
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    gravity_data = experiments.collect_gravity(n_gravity, seed=seed, friction="dry",
+                                               compensation="two_sided", progress=progress)
+    mass_data = experiments.collect_mass(n_mass, seed=seed + 1, friction="dry",
+                                         compensation="coulomb", progress=progress)
+    collect_s = time.perf_counter() - start
+    start = time.perf_counter()
+    gravity_net, _ = networks.train_gravity(gravity_data, seed=seed, progress=progress)
+    mass_net, _ = networks.train_mass(mass_data, seed=seed, progress=progress)
+    train_s = time.perf_counter() - start
+    networks.save_checkpoint(directory / GRAVITY_FILE, gravity_net)
+    networks.save_checkpoint(directory / MASS_FILE, mass_net)
+    summary = {
+        "seed": seed, "n_gravity": len(gravity_data), "n_mass": len(mass_data),
+        "collect_s": round(collect_s, 1), "train_s": round(train_s, 1),
+        "gravity_label_error": float(experiments.gravity_label_error(gravity_data).overall),
+        "mass_label_error_median": float(np.median(experiments.mass_errors(mass_data))),
+        **grade(networks.LearnedModel(gravity_net, mass_net), n_test, seed + 2),
+    }
+    (directory / REPORT_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def grade(model: networks.LearnedModel, n: int = 500, seed: int = 2) -> dict:
+    """Errors of a learned model against :class:`~pandalab.dynamics.PandaModel` on ``n``
+    configurations drawn as the experiments draw theirs (seeded)."""
+    q_test = experiments.sample_targets(n, np.random.default_rng(seed))
+    with dynamics.PandaModel() as truth:
+        G = np.array([truth.gravity(q) for q in q_test])
+        M = np.array([truth.mass_matrix(q) for q in q_test])
+    G_hat = np.array([model.gravity(q) for q in q_test])
+    M_hat = np.array([model.mass_matrix(q) for q in q_test])
+    frobenius = np.linalg.norm(M_hat - M, axis=(1, 2)) / np.linalg.norm(M, axis=(1, 2))
+    return {
+        "gravity_pooled_error": float(np.sqrt(np.mean((G_hat - G) ** 2) / np.mean(G**2))),
+        "mass_median_frobenius_error": float(np.median(frobenius)),
+        "mass_min_eigenvalue": float(min(np.linalg.eigvalsh(m)[0] for m in M_hat)),
+    }
+
+
+__all__ = ["DATA_DIR", "grade", "load", "report", "train"]
