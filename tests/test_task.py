@@ -1,0 +1,90 @@
+import functools
+
+import numpy as np
+import pytest
+
+from pandalab import kinematics, planning, robot, task
+
+
+@pytest.mark.parametrize(("xy", "mass"), [((0.45, -0.15), 0.3), ((0.56, -0.27), 2.8)])
+def test_pick_and_place_end_to_end(xy, mass):
+    result = task.pick_and_place(xy, mass, seed=1, model="true")
+    assert result.success, result.reason
+    assert result.reason is None
+    assert result.placement_error_m < 0.005
+    assert abs(result.mass_estimate_kg - mass) < 0.05 * mass
+    assert result.object_estimate_error_m < 0.005
+    log = result.log
+    # Every phase that moves ran, in order, and the object ended at the goal on the table.
+    moving = [i for i, name in enumerate(task.PHASES) if name != "plan"]
+    assert list(np.unique(log.phase)) == moving
+    assert result.phases["plan"].wall_s > 0 and result.phases["plan"].sim_s == 0
+    assert np.all(np.diff(log.phase) >= 0) and np.all(np.diff(log.t) > 0)
+    final = log.object_position[-1]
+    assert np.linalg.norm(final[:2] - task.GOAL_XY) == pytest.approx(result.placement_error_m)
+    assert final[2] == pytest.approx(task.OBJECT_SIZE[2] / 2, abs=2e-3)
+    assert result.sim_time_s == pytest.approx(log.t[-1] + 1e-3)
+    assert sum(p.sim_s for p in result.phases.values()) == pytest.approx(result.sim_time_s)
+    # The torques stayed within the Panda's limits, the estimates finite.
+    assert np.all(np.abs(log.tau) <= robot.joint_limits().tau_max + 1e-9)
+    assert np.isfinite(log.m_hat).all() and np.isfinite(log.q).all()
+
+
+def test_the_path_goes_around_the_wall():
+    """The straight joint-space path from the grasp to the goal runs into the wall."""
+    with planning.CollisionChecker() as checker:
+        checker.add_box(task.WALL_CENTRE, task.WALL_SIZE)
+        above = [kinematics.ik(task.hand_down([*xy, 0.14]), robot.Q_READY)
+                 for xy in ((0.5, -0.2), task.GOAL_XY)]
+        assert all(checker.is_free(q) for q in above)
+        assert not planning.edge_is_free(*above, checker.is_free)
+
+
+def test_an_object_above_the_rated_payload_is_put_back():
+    result = task.pick_and_place((0.45, -0.15), 4.5, seed=0, model="true")
+    assert not result.success
+    assert "too heavy" in result.reason and "rated payload of 3.0 kg" in result.reason
+    assert result.mass_estimate_kg > 3.0
+    final = result.log.object_position[-1]
+    np.testing.assert_allclose(final, [0.45, -0.15, task.OBJECT_SIZE[2] / 2], atol=5e-3)
+    assert result.log.fingers[-1] > task.OBJECT_SIZE[1] / 2      # the hand let go
+
+
+def test_a_slippery_object_is_reported_lost():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", object_friction=0.1)
+    assert not result.success
+    assert "slipped out of the grasp" in result.reason
+
+
+def test_an_object_out_of_sight_is_not_found(monkeypatch):
+    monkeypatch.setattr(task, "SEARCH_VIEWS", ((0.5, 0.3, 0.5),))     # looks at the goal
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true")
+    assert not result.success
+    assert result.reason == "object not found: no detection from 1 search views"
+    assert result.object_estimate is None and result.object_estimate_error_m is None
+
+
+def test_a_planning_failure_is_retried_then_reported(monkeypatch):
+    # A planner with a budget too small to find the way around the wall.
+    monkeypatch.setattr(task.planning, "rrt_connect",
+                        functools.partial(planning.rrt_connect, max_iterations=2))
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true")
+    assert not result.success
+    assert result.reason.startswith("no collision-free path")
+    assert "after 3 attempts" in result.reason
+
+
+@pytest.mark.parametrize(("args", "kwargs", "match"), [
+    (((0.7, -0.2), 1.0), {}, r"object_xy\[0\] = 0.700 m \(x\) is outside \[0.40, 0.60\]"),
+    (((0.5, 0.0), 1.0), {}, r"object_xy\[1\] = 0.000 m \(y\) is outside"),
+    (((0.5, np.nan), 1.0), {}, r"object_xy\[1\] = nan is not finite"),
+    (((0.5, -0.2, 0.0), 1.0), {}, r"object_xy must have shape \(2,\)"),
+    (((0.5, -0.2), -1.0), {}, r"object_mass = -1.0 is outside \(0, 10.0\]"),
+    (((0.5, -0.2), 1.0), {"seed": -3}, "seed must be a non-negative integer"),
+    (((0.5, -0.2), 1.0), {"speeed": 0.5}, "unknown option.*speeed.*valid options are"),
+    (((0.5, -0.2), 1.0), {"model": "perfect"}, "model = 'perfect' is not one of"),
+    (((0.5, -0.2), 1.0), {"speed": 2.0}, r"speed = 2.0 is outside \(0, 1.0\]"),
+])
+def test_bad_input_is_refused_before_anything_runs(args, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        task.pick_and_place(*args, **kwargs)
