@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -11,8 +13,10 @@ def as_vector(x, name: str, n: int) -> np.ndarray:
     A valid float64 array is returned as it is, not copied: callers must not write to it.
     """
     # Fast path: control loops call this thousands of times per simulated second.
+    # x @ x is finite only if every entry is (a huge finite x overflows to inf and
+    # takes the slow path, which then accepts it): half the cost of isfinite().all().
     if (isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64
-            and np.isfinite(x).all()):
+            and math.isfinite(x @ x)):
         return x
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n,):

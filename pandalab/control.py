@@ -173,6 +173,21 @@ def point_mass_regressor(q, dq, dq_r, ddq_r) -> np.ndarray:
     return Jp.T @ (acceleration - robot.GRAVITY)
 
 
+def point_mass_dynamics(q, dq) -> tuple[np.ndarray, np.ndarray]:
+    r"""What a kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
+
+    .. math:: M_1 = J_p^\top J_p, \qquad b_1 = J_p^\top(\dot J_p \dot q - g)
+
+    Returns
+    -------
+    M_1 : numpy.ndarray, shape (7, 7)
+    b_1 : numpy.ndarray, shape (7,)
+    """
+    J, dJ = jacobian_and_derivative(q, dq)
+    Jp = J[:3]
+    return Jp.T @ Jp, Jp.T @ (dJ[:3] @ as_vector(dq, "dq", N) - robot.GRAVITY)
+
+
 # --------------------------------------------------------------------------- #
 # Controllers
 # --------------------------------------------------------------------------- #
@@ -410,16 +425,17 @@ ight).
 
     def __init__(self, model: DynamicsModel, controller: AdaptiveController):
         self.model, self.controller = model, controller
+        # A model that computes the payload's terms itself does it faster (PandaModel).
+        self._payload = getattr(model, "payload_dynamics", point_mass_dynamics)
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Acceleration [rad/s^2] under ``tau`` [N m] with the estimated payload, shape (7,)."""
         q, dq = _state(q, dq)
         m = self.controller.m_hat
-        J, dJ = jacobian_and_derivative(q, dq)
-        Jp = J[:3]
-        M = self.model.mass_matrix(q) + m * Jp.T @ Jp
-        bias = self.model.inverse_dynamics(q, dq, np.zeros(N)) + m * Jp.T @ (
-            dJ[:3] @ dq - robot.GRAVITY)
+        M, bias = self.model.mass_matrix(q), self.model.inverse_dynamics(q, dq, np.zeros(N))
+        if m > 0:
+            M_1, b_1 = self._payload(q, dq)
+            M, bias = M + m * M_1, bias + m * b_1
         tau = as_vector(tau, "tau", N)
         if self.controller.coulomb is not None:
             tau = tau - self.controller.coulomb * np.tanh(dq / FRICTION_SMOOTHING)

@@ -217,6 +217,32 @@ class PandaModel(OwnsClient):
         return (self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body)
                 - self._reference_torque(q, dq, dq_r, ddq_r, self._body))
 
+    def payload_dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r"""What one more kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
+
+        .. math:: M_1 = J_p^\top J_p, \qquad b_1 = J_p^\top(\dot J_p \dot q - g)
+
+        per kilogram, from the copy of the model that carries it (as
+        :meth:`payload_regressor`): for predicting the motion of the arm with an
+        estimated payload (:class:`pandalab.control.EstimatedPayloadModel`).
+
+        Returns
+        -------
+        M_1 : ndarray, shape (7, 7)
+            [kg m^2/kg].
+        b_1 : ndarray, shape (7,)
+            [N m/kg].
+        """
+        q, dq = self._q(q), as_vector(dq, "dq", N)
+        if self._unit_body is None:
+            self._unit_body = self._load(self.payload_mass + 1.0)
+        zero = np.zeros(N)
+        M = [np.array(p.calculateMassMatrix(body, self._full(q, self.finger_opening),
+                                            physicsClientId=self._client))[:N, :N]
+             for body in (self._unit_body, self._body)]
+        bias = [self._id(q, dq, zero, body) for body in (self._unit_body, self._body)]
+        return M[0] - M[1], bias[0] - bias[1]
+
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
         q = self._q(q)

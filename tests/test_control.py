@@ -198,3 +198,11 @@ def test_estimated_payload_model_predicts_with_the_current_estimate(model, rng):
             dq, tau = rng.uniform(-1, 1, 7), rng.uniform(-5, 5, 7)
             np.testing.assert_allclose(predictor.forward_dynamics(q, dq, tau),
                                        loaded.forward_dynamics(q, dq, tau), atol=1e-8)
+
+
+def test_payload_terms_from_pybullet_match_the_kinematic_ones(model, rng):
+    for q in random_configurations(rng, 5):
+        dq = rng.uniform(-1.5, 1.5, 7)
+        for fast, kinematic in zip(model.payload_dynamics(q, dq),
+                                   control.point_mass_dynamics(q, dq), strict=True):
+            np.testing.assert_allclose(fast, kinematic, atol=1e-9)
