@@ -11,6 +11,7 @@ parts:
       - file: modeling/euler-lagrange-sympy
       - file: modeling/learning-gravity
       - file: modeling/learning-mass
+      - file: modeling/friction
   - caption: Perception & Planning
     chapters:
       - file: perception-planning/index
