@@ -33,6 +33,7 @@ dependencies:
       # test
       - pytest==9.2.0
       - pytest-xdist==3.9.0
+      - hypothesis==6.173.2
       - nbmake==1.5.5
       - nbstripout==0.9.2
       - ruff==0.17.7
