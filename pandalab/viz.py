@@ -686,3 +686,98 @@ def plot_detection(image: CameraImage, detection, *, ax: Axes | None = None,
     ax.set_xlabel("u [px]")
     ax.set_ylabel("v [px]")
     return ax
+
+
+def _run_series(run, label: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``t``, ``q``, ``q_d`` of a run (anything with those attributes, e.g. a RunLog)."""
+    t = np.asarray(run.t, dtype=float)
+    q, q_d = np.asarray(run.q, dtype=float), np.asarray(run.q_d, dtype=float)
+    if t.ndim != 1 or q.shape != (len(t), robot.N_JOINTS) or q_d.shape != q.shape:
+        raise ValueError(f"run {label!r}: t must be (N,) and q, q_d (N, 7), got {t.shape}, "
+                         f"{q.shape}, {q_d.shape}")
+    return t, q, q_d
+
+
+def plot_tracking_error(runs, *, ax: Axes | None = None, title: str | None = None) -> Axes:
+    r"""Tracking error :math:`\|q(t) - q_d(t)\|_2` [rad] of several runs, log scale.
+
+    Parameters
+    ----------
+    runs : mapping of str to run
+        Legend label to a run with ``t`` (N,), ``q`` and ``q_d`` (N, 7), such as
+        :class:`pandalab.control.RunLog`.
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure when None.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    ax = _new_axes(ax)
+    for label, run in runs.items():
+        t, q, q_d = _run_series(run, label)
+        ax.plot(t, np.linalg.norm(q - q_d, axis=1), label=label)
+    ax.set_yscale("log", nonpositive="mask")   # the error is exactly 0 at the start
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\|q - q_d\|$ [rad]")
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize="small")
+    return ax
+
+
+def plot_mass_estimate(runs, true_mass, *, band: float = 0.05, ax: Axes | None = None,
+                       title: str | None = None) -> Axes:
+    r"""Mass estimates :math:`\hat m(t)` of several runs beside the true masses.
+
+    The true mass is drawn dashed with a shaded band of :math:`\pm` ``band`` times
+    it: once, in black, when all runs share it; else per run, in the run's colour.
+
+    Parameters
+    ----------
+    runs : mapping of str to run
+        Legend label to a run with ``t`` (N,) and ``m_hat`` (N,) [kg], such as
+        :class:`pandalab.control.RunLog`.
+    true_mass : float or mapping of str to float
+        The true payload [kg], one for all runs or one per label.
+    band : float
+        Relative half-width of the shaded band (0 draws none).
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure when None.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    band = as_positive(band, "band", 1.0, allow_zero=True)
+    shared = not hasattr(true_mass, "keys")
+    masses = dict.fromkeys(runs, true_mass) if shared else true_mass
+    ax = _new_axes(ax)
+
+    def truth(m: float, colour) -> None:
+        ax.axhline(m, color=colour, ls="--", lw=0.8)
+        if band > 0 and m > 0:
+            ax.axhspan(m * (1 - band), m * (1 + band), color=colour, alpha=0.12, lw=0)
+
+    for label, run in runs.items():
+        if label not in masses:
+            raise ValueError(f"true_mass has no entry for run {label!r}")
+        t, m_hat = np.asarray(run.t, dtype=float), np.asarray(run.m_hat, dtype=float)
+        if t.ndim != 1 or m_hat.shape != t.shape:
+            raise ValueError(f"run {label!r}: t and m_hat must both be (N,), got {t.shape} "
+                             f"and {m_hat.shape}")
+        (line,) = ax.plot(t, m_hat, label=label)
+        if not shared:
+            truth(float(masses[label]), line.get_color())
+    if shared:
+        truth(float(true_mass), "k")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$\hat m$ [kg]")
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax

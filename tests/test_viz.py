@@ -312,3 +312,47 @@ def test_plot_detection_outlines_the_mask_and_marks_the_centroid():
     assert "pixels" in ax.get_title()
     assert viz.plot_detection(image, None).get_title() == "no detection"
     plt.close("all")
+
+
+class _Run:
+    """What the control plots read from a RunLog."""
+
+    def __init__(self, t, q, q_d, m_hat):
+        self.t, self.q, self.q_d, self.m_hat = t, q, q_d, m_hat
+
+
+def test_plot_tracking_error_draws_the_error_norm_on_a_log_scale(viz_close_figures):
+    t = np.linspace(0.0, 1.0, 11)
+    q_d = np.tile(robot.Q_READY, (11, 1))
+    error = np.zeros((11, 7))
+    error[:, 2], error[:, 5] = 3e-3 * t, 4e-3 * t          # |e| = 5e-3 t
+    runs = {"a": _Run(t, q_d + error, q_d, 0 * t), "b": _Run(t, q_d + 2 * error, q_d, 0 * t)}
+    ax = viz.plot_tracking_error(runs, title="errors")
+    assert ax.get_yscale() == "log" and ax.get_title() == "errors"
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), 5e-3 * t, atol=1e-15)
+    np.testing.assert_allclose(ax.get_lines()[1].get_ydata(), 1e-2 * t, atol=1e-15)
+    assert [x.get_text() for x in ax.get_legend().get_texts()] == ["a", "b"]
+    with pytest.raises(ValueError, match=r"run 'bad': t must be \(N,\) and q, q_d \(N, 7\)"):
+        viz.plot_tracking_error({"bad": _Run(t, q_d[:, :6], q_d[:, :6], t)})
+
+
+def test_plot_mass_estimate_marks_each_true_mass_and_its_band(viz_close_figures):
+    t = np.linspace(0.0, 1.0, 5)
+    runs = {"1 kg": _Run(t, None, None, t), "2 kg": _Run(t, None, None, 2 * t)}
+    ax = viz.plot_mass_estimate(runs, {"1 kg": 1.0, "2 kg": 2.0}, band=0.1)
+    estimates = [line for line in ax.get_lines() if line.get_label() in runs]
+    truths = [line for line in ax.get_lines() if line.get_linestyle() == "--"]
+    assert len(estimates) == 2 and [line.get_ydata()[0] for line in truths] == [1.0, 2.0]
+    assert truths[1].get_color() == estimates[1].get_color()
+    assert len(ax.patches) == 2
+    band = ax.patches[1]                                   # 2 kg +- 10 %
+    assert band.get_y() == pytest.approx(1.8) and band.get_height() == pytest.approx(0.4)
+    one = viz.plot_mass_estimate({"x": runs["1 kg"]}, 1.0, band=0.0)
+    assert len(one.patches) == 0 and len(one.get_lines()) == 2
+    shared = viz.plot_mass_estimate(runs, 2.0)             # one truth, in black, for all runs
+    (truth,) = [line for line in shared.get_lines() if line.get_linestyle() == "--"]
+    assert truth.get_color() == "k" and len(shared.patches) == 1
+    with pytest.raises(ValueError, match="true_mass has no entry for run '2 kg'"):
+        viz.plot_mass_estimate(runs, {"1 kg": 1.0})
+    with pytest.raises(ValueError, match="band = 2.0 is outside"):
+        viz.plot_mass_estimate(runs, 1.0, band=2.0)
