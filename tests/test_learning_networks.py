@@ -17,6 +17,16 @@ def _t(x):
     return torch.as_tensor(np.asarray(x), dtype=DT)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread, as the module docstring advises: two were 6x slower here
+    while another process kept the second core busy."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def samples():
     """Rest samples of the true model, 300 gravity and 150 mass-matrix configurations."""
@@ -31,8 +41,14 @@ def samples():
 
 
 def _randomised(net, seed, spread=3.0):
-    """The net with weights drawn wider than the default init (harder for SPD)."""
+    """The net with weights drawn wider than the default init (harder for SPD).
+
+    The kinematic net multiplies six transforms: it gets a third of the spread, so
+    that M stays within float64's reach of eps (entries up to about 1e8).
+    """
     gen = torch.Generator().manual_seed(seed)
+    if isinstance(net, nw.MassNet) and net.structure == "kinematic":
+        spread = spread / 3
     with torch.no_grad():
         for p in net.parameters():
             p.copy_(spread * torch.randn(p.shape, generator=gen, dtype=DT))
@@ -41,7 +57,7 @@ def _randomised(net, seed, spread=3.0):
     return net
 
 
-STRUCTURES = ["chain", "dense"]
+STRUCTURES = list(nw.MASS_STRUCTURES)
 
 
 # --------------------------------------------------------------------------- #
@@ -119,6 +135,61 @@ def test_chain_structure_column_j_ignores_joints_up_to_j(rng):
             assert dL[:, j:, j, j + 1:].abs().max() > 0
 
 
+def test_kinematic_structure_follows_the_chain(rng):
+    # Row j of F holds, body by body, what joint j moves: nothing of the bodies
+    # before j, and body b's block depends on joints j+1..b only (never on q_1).
+    net = _randomised(nw.MassNet(structure="kinematic"), seed=6, spread=1.0)
+    q = _t(random_configurations(rng, 3))
+    dF = torch.func.vmap(torch.func.jacfwd(lambda x: net.body_factor(x[None])[0]))(q)
+    with torch.no_grad():
+        F = net.body_factor(q)
+    w = net.width
+    assert F.shape == (3, 7, 7 * w) and dF.shape == (3, 7, 7 * w, 7)
+    for j in range(7):
+        for b in range(7):
+            block, dblock = F[:, j, b * w:(b + 1) * w], dF[:, j, b * w:(b + 1) * w]
+            if b < j:
+                assert torch.all(block == 0) and torch.all(dblock == 0)
+                continue
+            assert block.abs().max() > 0
+            outside = [k for k in range(7) if not j < k <= b]
+            assert torch.all(dblock[..., outside] == 0), (j, b)
+            if b > j:
+                assert dblock[..., j + 1:b + 1].abs().max() > 0
+
+
+def test_kinematic_mass_matrix_ignores_joint_1(rng):
+    net = _randomised(nw.MassNet(structure="kinematic"), seed=7, spread=1.0)
+    q = _t(random_configurations(rng, 4))
+    turned = q.clone()
+    turned[:, 0] = -q[:, 0] + 0.7
+    with torch.no_grad():
+        assert torch.equal(net(q), net(turned))
+
+
+def test_kinematic_net_learns_the_panda_from_few_configurations(samples, rng):
+    # The structure holds the true M: 150 configurations (1e-3 label noise) give
+    # held-out errors of a few percent, where the black-box factors need thousands.
+    _, mass = samples
+    net, _ = nw.train_mass(mass, seed=0, lbfgs_epochs=40, progress=False)
+    q = random_configurations(rng, 200)
+    with PandaModel() as model:
+        M = np.array([model.mass_matrix(qi) for qi in q])
+    with torch.no_grad():
+        M_hat = net(_t(q)).numpy()
+    rel = np.linalg.norm(M_hat - M, axis=(1, 2)) / np.linalg.norm(M, axis=(1, 2))
+    assert np.median(rel) < 0.03, np.median(rel)
+    assert np.all(np.linalg.eigvalsh(M_hat) > 0)
+
+
+def test_factor_accessors_say_which_structure_has_them():
+    with pytest.raises(ValueError, match="structure = 'kinematic' has no Cholesky factor"):
+        nw.MassNet().cholesky_factor(torch.zeros(1, 7, dtype=DT))
+    with pytest.raises(ValueError, match="body_factor needs structure='kinematic', "
+                                         "this net is 'chain'"):
+        nw.MassNet(hidden=(4,), structure="chain").body_factor(torch.zeros(1, 7, dtype=DT))
+
+
 # --------------------------------------------------------------------------- #
 # GravityNet
 # --------------------------------------------------------------------------- #
@@ -157,6 +228,11 @@ def test_network_arguments_are_checked():
         nw.MassNet(hidden=())
     with pytest.raises(ValueError, match="eps = 0.0 is outside"):
         nw.MassNet(eps=0.0)
+    for width in (0, 2.5, True):
+        with pytest.raises(ValueError, match=f"width = {width!r} is outside the integers"):
+            nw.MassNet(width=width)
+    with pytest.raises(ValueError, match="structure = 'lower' is not one of 'kinematic'"):
+        nw.MassNet(structure="lower")
 
 
 # --------------------------------------------------------------------------- #
@@ -343,8 +419,9 @@ def test_learned_model_without_a_net_says_which():
 # --------------------------------------------------------------------------- #
 @pytest.mark.parametrize("net", [
     nw.GravityNet(hidden=(8, 8)), nw.GravityNet(hidden=(8,), structure="direct"),
-    nw.MassNet(hidden=(8,)), nw.MassNet(hidden=(8,), structure="dense", eps=1e-4)],
-    ids=["potential", "direct", "chain", "dense"])
+    nw.MassNet(width=4), nw.MassNet(hidden=(8,), structure="chain"),
+    nw.MassNet(hidden=(8,), structure="dense", eps=1e-4)],
+    ids=["potential", "direct", "kinematic", "chain", "dense"])
 def test_checkpoint_round_trip(tmp_path, net, rng):
     net = _randomised(net, seed=10, spread=0.5)
     with torch.no_grad():
@@ -367,7 +444,7 @@ def _payload(net):
 
 
 @pytest.mark.parametrize(("edit", "match"), [
-    (dict(format_version=2), "expected format version 1, found version 2"),
+    (dict(format_version=3), "expected format version 1 or 2, found version 3"),
     (dict(**{"class": "PandaModel"}), "expected class GravityNet or MassNet, found class"),
     (dict(output_shape=[7, 7]), r"expected output_shape \[7\], found \[7, 7\]"),
     (dict(input_shape=[9]), r"expected input_shape \[7\], found \[9\]"),
@@ -384,6 +461,20 @@ def test_checkpoint_with_a_wrong_header_is_rejected(tmp_path, edit, match):
     with pytest.raises(nw.CheckpointError, match=match) as info:
         nw.load_checkpoint(path)
     assert info.value.path == path and "bad.pt" in str(info.value)
+
+
+def test_version_1_checkpoint_still_loads(tmp_path, rng):
+    # Version 1 wrote MassNet hyper-parameters without width (chain and dense only).
+    net = _randomised(nw.MassNet(hidden=(8,), structure="chain"), seed=11, spread=0.5)
+    payload = _payload(net)
+    payload["format_version"] = 1
+    del payload["hparams"]["width"]
+    path = tmp_path / "v1.pt"
+    torch.save(payload, path)
+    loaded = nw.load_checkpoint(path, nw.MassNet)
+    q = _t(random_configurations(rng, 3))
+    with torch.no_grad():
+        assert torch.equal(loaded(q), net(q))
 
 
 def test_checkpoint_of_another_class_is_rejected(tmp_path):

@@ -19,20 +19,47 @@ learn instead of seven. ``structure="direct"`` is the plain MLP
 offset and scale; on 2000 noisy samples it is about ten times less accurate
 (``benchmarks/bench_learning.py``).
 
-Mass matrix (:class:`MassNet`). Symmetric positive definite by construction
-(Lutter et al., *Deep Lagrangian Networks*, ICLR 2019): a network outputs a
-lower-triangular :math:`L(q)` whose diagonal goes through a softplus plus an
-offset, and
+Mass matrix (:class:`MassNet`). Symmetric positive definite by construction,
+:math:`\hat M = D\,(\cdot)\,D + \epsilon I` with a factor product inside and
+:math:`D = \mathrm{diag}(\sqrt{\overline{M_{jj}}})` from the training data (the
+diagonal spans 0.007 to 2.3 kg m^2). Three factors:
 
-.. math:: \hat M(q) = D\, L(q)^\top L(q)\, D + \epsilon I \quad (\texttt{"chain"}), \qquad
-          \hat M(q) = D\, L(q) L(q)^\top D + \epsilon I \quad (\texttt{"dense"}),
+* ``"kinematic"`` (default): the kinetic energy of a serial chain of revolute
+  joints, :math:`\tfrac12 \dot q^\top M \dot q = \tfrac12 \sum_b \lVert U_b V_b(q)
+  \dot q \rVert^2`. Column :math:`j` of :math:`V_b` is the velocity (a 6-vector
+  for ``width=6``) that joint :math:`j` gives body :math:`b`, in body :math:`b`'s
+  frame; it is carried outward joint by joint,
+  :math:`V_b = X_b(q_b) V_{b-1} + s_b e_b^\top` with
+  :math:`X_b(q) = W_{b0} + W_{b1}\cos q + W_{b2}\sin q` (a rotation about the joint
+  axis composed with the link's fixed geometry is affine in :math:`\cos q,
+  \sin q`), and :math:`U_b^\top U_b` plays body :math:`b`'s inertia:
+  :math:`\hat M = D F F^\top D + \epsilon I`, :math:`F = [(U_1 V_1)^\top \dots
+  (U_7 V_7)^\top]`. The priors are physics, not the Panda: joint :math:`j`
+  moves only the bodies beyond it, a joint's angle enters only through its
+  sine and cosine, and nothing depends on :math:`q_1` (a fixed base sees the
+  same arm whichever way joint 1 turns it). The link lengths, axes, masses and
+  inertias are not given; :math:`W, s, U` (942 numbers) are learned, and with
+  ``width >= 6`` the true :math:`M` of any such chain is one of the candidates.
+* ``"chain"``: Deep Lagrangian Networks' Cholesky factor (Lutter et al., ICLR
+  2019) in the order :math:`M = L^\top L` of Featherstone's LTL algorithm,
+  :math:`\hat M = D L^\top L D + \epsilon I` with the diagonal of :math:`L`
+  through a softplus plus an offset; column :math:`j` of :math:`L` depends only on
+  the joints beyond :math:`j` in any serial chain, so one small MLP per column
+  sees only those joints (39 000 weights at the default size).
+* ``"dense"``: the original DeLaN, one MLP of all joints for the whole of
+  :math:`L`, :math:`\hat M = D L L^\top D + \epsilon I`.
 
-with :math:`D = \mathrm{diag}(\sqrt{\overline{M_{jj}}})` from the training data
-(the diagonal spans 0.007 to 2.3 kg m^2). The default ``"chain"`` uses the
-factorisation :math:`M = L^\top L` of Featherstone's LTL algorithm, in which
-column :math:`j` of :math:`L` depends only on the joints beyond :math:`j` for any
-serial chain; one small network per column sees only those joints. ``"dense"`` is
-the original DeLaN: one MLP of all joints for the whole of :math:`L`.
+What limits the black-box factors is generalisation, not optimisation (measured
+with 1 % label noise, as in ``benchmarks/bench_learning.py``): trained until
+patience stopped it, ``"chain"`` fitted its 1000 configurations to 2.4 % median
+relative Frobenius error but held-out ones only to 6.4 %. Less capacity (hidden
+(32, 32): 7.9 %), harmonics :math:`\sin 2q, \cos 2q` (10.5 %), a plain Frobenius
+loss (4.6 %, with the wrist's diagonal entries off by 30-100 %), a tall factor
+with 42 rows (4.6 %) or one MLP per body and joint (3.8 %, in 3 min of CPU) did not
+reach 3 %. ``"kinematic"`` generalises as it fits (training and held-out errors
+within 0.1 % of each other) and reached 1.4 % from 300 configurations and 0.4 %
+from 1000; on probe-estimated labels (450 configurations, encoder noise 3e-5 rad,
+labels themselves 2.5 % off) it reached 1.5 %, against 12 % for ``"chain"``.
 
 Coriolis (:func:`christoffel_from_mass`, :func:`coriolis_from_mass`): the
 Christoffel symbols of the first kind of :math:`\hat M`, from its exact derivative
@@ -74,10 +101,15 @@ from pandalab.learning.data import GravityDataset, MassDataset
 
 N = robot.N_JOINTS
 DTYPE = torch.float64
-CHECKPOINT_VERSION = 1
-"""Version of the checkpoint layout written by :func:`save_checkpoint`."""
+CHECKPOINT_VERSION = 2
+"""Version of the checkpoint layout written by :func:`save_checkpoint`. Version 2 added
+``width`` to a :class:`MassNet`'s hyper-parameters; version 1 files (which lack it,
+and hold only ``"chain"`` or ``"dense"`` nets) still load."""
+_READABLE_VERSIONS = (1, CHECKPOINT_VERSION)
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU}
+MASS_STRUCTURES = ("kinematic", "chain", "dense")
+"""Parametrisations of :class:`MassNet`, the default first."""
 _DIAG_OFFSET = 1e-3          # floor of L's diagonal, normalised units: keeps L invertible
 _SCALE_FLOOR = 1e-3          # per-joint output scale floor, relative to the largest
 
@@ -258,24 +290,106 @@ class _ColumnMLPs(nn.Module):
         return h.permute(1, 2, 0), dh.permute(1, 2, 3, 0)    # (B, i, j), (B, K, i, j)
 
 
+class _KinematicChain(nn.Module):
+    r"""The factor :math:`F(q)` with :math:`M = F F^\top` of a serial chain of revolute joints.
+
+    Column :math:`j` of :math:`V_b(q) \in \mathbb{R}^{r \times 7}` is the velocity that
+    unit speed of joint :math:`j` gives body :math:`b`, in body :math:`b`'s frame
+    (a twist when :math:`r = 6`). Crossing joint :math:`b` carries it across by a
+    matrix that is affine in :math:`\cos q_b, \sin q_b` (a rotation about the
+    joint axis composed with the fixed link geometry), and joint :math:`b` adds
+    its own axis:
+
+    .. math:: V_1 = s_1 e_1^\top, \qquad
+              V_b = X_b(q_b)\, V_{b-1} + s_b e_b^\top, \qquad
+              X_b(q) = W_{b0} + W_{b1} \cos q + W_{b2} \sin q .
+
+    Body :math:`b`'s kinetic energy is :math:`\tfrac12 \lVert U_b V_b \dot q
+    \rVert^2` (:math:`U_b^\top U_b` its inertia), so :math:`F = [(U_1 V_1)^\top
+    \dots (U_7 V_7)^\top]`, of shape (7, 7r). :math:`W, s, U` are learned.
+    """
+
+    def __init__(self, width: int):
+        super().__init__()
+        r = self.width = width
+        eye = torch.eye(r, dtype=DTYPE)
+        # Start near the identity (a chain that carries velocities unchanged) with a
+        # spread of 0.3 / sqrt(r), so that the six products neither blow up nor vanish.
+        W = torch.zeros(N - 1, 3, r, r, dtype=DTYPE)
+        W[:, 0] = eye
+        W += 0.3 / math.sqrt(r) * torch.randn(N - 1, 3, r, r, dtype=DTYPE)
+        # Stored for row vectors, V (B, 7, r) @ (r, 3r): one matmul gives all three terms.
+        self.transforms = nn.Parameter(W.permute(0, 3, 1, 2).reshape(N - 1, r, 3 * r).contiguous())
+        self.axes = nn.Parameter(torch.randn(N, r, dtype=DTYPE))
+        self.inertias = nn.Parameter(torch.randn(N, r, r, dtype=DTYPE) / math.sqrt(N * r))
+        self.register_buffer("_eye", torch.eye(N, dtype=DTYPE), persistent=False)
+
+    def _own_axis(self, b: int) -> Tensor:
+        """s_b e_b^T in the row layout (7, r): row b only."""
+        return self._eye[:, b, None] * self.axes[b]
+
+    def _carry(self, V: Tensor, b: int) -> tuple[Tensor, Tensor, Tensor]:
+        """W_b0 V, W_b1 V, W_b2 V for V of shape (..., 7, r)."""
+        Y = (V @ self.transforms[b - 1]).unflatten(-1, (3, self.width))
+        return Y[..., 0, :], Y[..., 1, :], Y[..., 2, :]
+
+    def forward(self, q: Tensor) -> Tensor:
+        """F of shape (B, 7, 7r): rows are joints."""
+        c, s = torch.cos(q)[:, :, None, None], torch.sin(q)[:, :, None, None]
+        V = self._own_axis(0).expand(len(q), N, self.width)
+        blocks = [V @ self.inertias[0]]
+        for b in range(1, N):
+            Y0, Y1, Y2 = self._carry(V, b)
+            V = Y0 + c[:, b] * Y1 + s[:, b] * Y2 + self._own_axis(b)
+            blocks.append(V @ self.inertias[b])
+        return torch.cat(blocks, dim=-1)
+
+    def jvp(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        """F (B, 7, 7r) and dF/dq_k (B, 7 directions k, 7, 7r)."""
+        c, s = torch.cos(q)[:, :, None, None], torch.sin(q)[:, :, None, None]
+        V = self._own_axis(0).expand(len(q), N, self.width)
+        dV = q.new_zeros(len(q), N, N, self.width)            # M never depends on q_1
+        blocks, dblocks = [V @ self.inertias[0]], [dV @ self.inertias[0]]
+        for b in range(1, N):
+            Y0, Y1, Y2 = self._carry(V, b)
+            dY0, dY1, dY2 = self._carry(dV, b)
+            # Product rule: the carried tangents, plus q_b's own term on direction b.
+            own = (c[:, b] * Y2 - s[:, b] * Y1)[:, None] * self._eye[b, :, None, None]
+            dV = dY0 + c[:, b, None] * dY1 + s[:, b, None] * dY2 + own
+            V = Y0 + c[:, b] * Y1 + s[:, b] * Y2 + self._own_axis(b)
+            blocks.append(V @ self.inertias[b])
+            dblocks.append(dV @ self.inertias[b])
+        return torch.cat(blocks, dim=-1), torch.cat(dblocks, dim=-1)
+
+
 class MassNet(nn.Module):
     r"""Learned joint-space inertia :math:`\hat M(q)`, symmetric positive definite.
 
-    .. math:: \hat M = D L^\top L D + \epsilon I \;(\texttt{"chain"}), \qquad
-              \hat M = D L L^\top D + \epsilon I \;(\texttt{"dense"}), \qquad
-              L_{jj} = \mathrm{softplus}(\cdot) + 10^{-3}
+    .. math:: \hat M = D F F^\top D + \epsilon I \;(\texttt{"kinematic"}), \qquad
+              \hat M = D L^\top L D + \epsilon I \;(\texttt{"chain"}), \qquad
+              \hat M = D L L^\top D + \epsilon I \;(\texttt{"dense"}),
+
+    with :math:`L_{jj} = \mathrm{softplus}(\cdot) + 10^{-3}` and :math:`F` the
+    kinematic-chain factor (see the module docstring).
 
     Parameters
     ----------
     hidden : sequence of int
-        Hidden layer sizes (of each column's network for ``"chain"``).
+        Hidden layer sizes (of each column's network for ``"chain"``); unused by
+        ``"kinematic"``.
     activation : {"tanh", "silu"}
-    structure : {"chain", "dense"}
-        ``"chain"``: column :math:`j` of :math:`L` from joints :math:`j+1..7`
-        (see the module docstring); ``"dense"``: one MLP of all joints.
+        Unused by ``"kinematic"``.
+    structure : {"kinematic", "chain", "dense"}
+        ``"kinematic"``: velocities carried joint by joint along a serial chain of
+        revolute joints, :math:`F` of shape (7, 7 ``width``); ``"chain"``: column
+        :math:`j` of :math:`L` from joints :math:`j+1..7`; ``"dense"``: one MLP of
+        all joints (see the module docstring).
     eps : float
-        Floor on the eigenvalues [kg m^2]: positive definite even if :math:`L` is
+        Floor on the eigenvalues [kg m^2]: positive definite even if the factor is
         numerically singular. The Panda's smallest eigenvalue is about 4e-3.
+    width : int
+        Rows of each body's velocity in ``"kinematic"`` (6: a twist, which is exact
+        for rigid bodies); unused by the other structures.
 
     Attributes
     ----------
@@ -284,7 +398,7 @@ class MassNet(nn.Module):
 
     Examples
     --------
-    >>> M = MassNet(hidden=(16,))(torch.zeros(2, 7, dtype=DTYPE))
+    >>> M = MassNet()(torch.zeros(2, 7, dtype=DTYPE))
     >>> M.shape, bool((torch.linalg.eigvalsh(M) > 0).all())
     (torch.Size([2, 7, 7]), True)
     """
@@ -292,15 +406,20 @@ class MassNet(nn.Module):
     output_shape = (N, N)
 
     def __init__(self, hidden=(64, 64), activation: str = "tanh",
-                 structure: str = "chain", eps: float = 1e-6):
+                 structure: str = "kinematic", eps: float = 1e-6, width: int = 6):
         super().__init__()
         self.hidden = _check_hidden(hidden)
         self.activation = _check_choice("activation", activation, _ACTIVATIONS)
-        self.structure = _check_choice("structure", structure, ("chain", "dense"))
+        self.structure = _check_choice("structure", structure, MASS_STRUCTURES)
         if not (math.isfinite(eps) and eps > 0):
             raise ValueError(f"eps = {eps} is outside (0, inf)")
         self.eps = float(eps)
-        if structure == "chain":
+        if isinstance(width, bool) or int(width) != width or width < 1:
+            raise ValueError(f"width = {width!r} is outside the integers >= 1")
+        self.width = int(width)
+        if structure == "kinematic":
+            self.net = _KinematicChain(self.width)
+        elif structure == "chain":
             self.net = _ColumnMLPs(self.hidden, activation)
         else:
             self.net = _mlp(2 * N, self.hidden, N * N, activation)   # upper triangle unused
@@ -314,17 +433,47 @@ class MassNet(nn.Module):
     def hparams(self) -> dict:
         """Constructor arguments as plain types (what a checkpoint stores)."""
         return {"hidden": list(self.hidden), "activation": self.activation,
-                "structure": self.structure, "eps": self.eps}
+                "structure": self.structure, "eps": self.eps, "width": self.width}
 
     def cholesky_factor(self, q: Tensor) -> Tensor:
-        """Lower-triangular :math:`L(q)` with a positive diagonal, shape (B, 7, 7)."""
+        """Lower-triangular :math:`L(q)` with a positive diagonal, shape (B, 7, 7).
+
+        Raises
+        ------
+        ValueError
+            For ``structure="kinematic"``, which has no such factor (see
+            :meth:`body_factor`).
+        """
+        if self.structure == "kinematic":
+            raise ValueError("structure = 'kinematic' has no Cholesky factor L: "
+                             "its factor is body_factor(q), M = D F F^T D + eps I")
         raw = self.net(features(q)).reshape(-1, N, N)
         diag = _softplus(torch.diagonal(raw, dim1=-2, dim2=-1)) + _DIAG_OFFSET
         # Masks rather than index assignment: stays usable under torch.func.vmap.
         return raw * self._strict_lower + torch.diag_embed(diag)
 
+    def body_factor(self, q: Tensor) -> Tensor:
+        r"""The kinematic-chain factor :math:`F(q)`, shape (B, 7, 7 ``width``).
+
+        Row :math:`j` holds, body after body, :math:`U_b V_b e_j`: the square root of
+        the inertia each body presents to joint :math:`j` (normalised units;
+        :math:`\hat M = D F F^\top D + \epsilon I`).
+
+        Raises
+        ------
+        ValueError
+            Unless ``structure="kinematic"``.
+        """
+        if self.structure != "kinematic":
+            raise ValueError(f"body_factor needs structure='kinematic', "
+                             f"this net is {self.structure!r}")
+        return self.net(q)
+
+    def _raw_factor(self, q: Tensor) -> Tensor:
+        return self.net(q) if self.structure == "kinematic" else self.cholesky_factor(q)
+
     def _factor(self, L: Tensor) -> Tensor:
-        """The factor A with M = A^T A (chain: L D) or M = A A^T (dense: D L)."""
+        """The factor A with M = A^T A (chain: L D) or M = A A^T (dense: D L; kinematic: D F)."""
         return L * self.scale if self.structure == "chain" else self.scale[:, None] * L
 
     def _product(self, A: Tensor, B: Tensor) -> Tensor:
@@ -340,7 +489,7 @@ class MassNet(nn.Module):
 
     def forward(self, q: Tensor) -> Tensor:
         """Mass matrix [kg m^2], shape (B, 7, 7), for q of shape (B, 7) [rad]."""
-        return self._mass(self._factor(self.cholesky_factor(q)))
+        return self._mass(self._factor(self._raw_factor(q)))
 
     def mass_and_jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
         r""":math:`\hat M(q)` (B, 7, 7) and :math:`\partial \hat M_{ij}/\partial q_k` (B, 7, 7, 7).
@@ -348,6 +497,11 @@ class MassNet(nn.Module):
         Forward-mode differentiation written out layer by layer (see
         :func:`mass_jacobian`).
         """
+        if self.structure == "kinematic":
+            F, dF = self.net.jvp(q)
+            A, dA = self._factor(F), self._factor(dF)
+            half = self._product(dA, A[:, None])
+            return self._mass(A), (half + half.transpose(-1, -2)).permute(0, 2, 3, 1)
         phi, dphi = features(q), _features_jvp(q)
         if self.structure == "chain":
             raw, draw = self.net.jvp(phi, dphi)
@@ -673,10 +827,11 @@ def _set_gravity_scales(net: GravityNet, tau: Tensor) -> Tensor:
 
 
 def train_mass(ds: MassDataset, *, seed: int = 0, hidden=(64, 64), activation: str = "tanh",
-               structure: str = "chain", eps: float = 1e-6, epochs: int = 200,
+               structure: str = "kinematic", eps: float = 1e-6, epochs: int = 200,
                lbfgs_epochs: int = 300, val_fraction: float = 0.2, patience: int = 30,
                lr: float = 3e-3, batch_size: int | None = None, progress: bool = True,
-               time_budget_s: float | None = None) -> tuple[MassNet, TrainingReport]:
+               time_budget_s: float | None = None,
+               width: int = 6) -> tuple[MassNet, TrainingReport]:
     r"""Fit a :class:`MassNet` to estimated mass matrices.
 
     .. math:: \ell = \overline{\lVert D^{-1} (\hat M(q) - M) D^{-1} \rVert_F^2}
@@ -686,8 +841,8 @@ def train_mass(ds: MassDataset, *, seed: int = 0, hidden=(64, 64), activation: s
     shoulder's 2 kg m^2 entries drown the wrist's 0.007 kg m^2, which the plain
     Frobenius loss then learns with errors near 100%.
     The split, phases, early stopping and the remaining arguments are those of
-    :func:`train_gravity`; ``hidden``, ``activation``, ``structure`` and ``eps``
-    go to :class:`MassNet`.
+    :func:`train_gravity`; ``hidden``, ``activation``, ``structure``, ``eps`` and
+    ``width`` go to :class:`MassNet`.
 
     Returns
     -------
@@ -700,7 +855,7 @@ def train_mass(ds: MassDataset, *, seed: int = 0, hidden=(64, 64), activation: s
     train_idx, val_idx = _split(len(ds), val_fraction, generator)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        net = MassNet(hidden, activation, structure, eps)
+        net = MassNet(hidden, activation, structure, eps, width)
     diag = torch.diagonal(M[train_idx], dim1=-2, dim2=-1)
     with torch.no_grad():
         net.scale.copy_(diag.clamp(min=0).mean(dim=0).sqrt())
@@ -896,8 +1051,8 @@ def _check_header(path: Path, payload, cls) -> type[nn.Module]:
     if not isinstance(payload, dict) or any(k not in payload for k in keys):
         found = sorted(payload) if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(path, f"a dict with keys {', '.join(keys)}", f"{found}")
-    if payload["format_version"] != CHECKPOINT_VERSION:
-        raise CheckpointError(path, f"format version {CHECKPOINT_VERSION}",
+    if payload["format_version"] not in _READABLE_VERSIONS:
+        raise CheckpointError(path, f"format version {' or '.join(map(str, _READABLE_VERSIONS))}",
                               f"version {payload['format_version']!r}")
     name = payload["class"]
     allowed = [cls.__name__] if cls is not None else list(_NETWORKS)
