@@ -5,7 +5,7 @@ from conftest import random_configurations
 from pandalab import kinematics, robot
 from pandalab.dynamics import PandaModel
 from pandalab.learning import least_squares as ls
-from pandalab.learning.data import GravityDataset
+from pandalab.learning.data import GravityDataset, MassDataset
 
 
 @pytest.fixture(scope="module")
@@ -109,3 +109,70 @@ def test_fitted_model_validates_input(gravity_samples):
         fit.gravity([0, 0, 0, 0.5, 0, 1, 0])
     with pytest.raises(ValueError, match="rcond = 0 is outside"):
         ls.fit_gravity(GravityDataset(q[:50], G[:50]), rcond=0)
+
+
+# --------------------------------------------------------------------------- #
+# Mass matrix
+# --------------------------------------------------------------------------- #
+@pytest.fixture(scope="module")
+def mass_samples():
+    rng = np.random.default_rng(13)
+    q = random_configurations(rng, 300, margin=0.0)
+    with PandaModel() as model:
+        M = np.array([model.mass_matrix(qi) for qi in q])
+    return q, M
+
+
+def test_mass_regressor_spans_the_model(mass_samples):
+    # Noise-free: 60 configurations pin down every identifiable combination, so
+    # the fit reproduces the model anywhere (M is linear in the inertial parameters).
+    q, M = mass_samples
+    fit = ls.fit_mass(MassDataset(q[:60], M[:60]))
+    assert np.max(np.abs(fit.mass_matrices(q[60:]) - M[60:])) < 1e-9
+    assert np.max(np.abs(M)) > 1                        # a non-trivial check
+    np.testing.assert_allclose(fit.mass_matrix(q[100]), M[100], atol=1e-9)
+
+
+def test_thirty_nine_mass_parameter_combinations_are_identifiable(mass_samples):
+    q, M = mass_samples
+    fit = ls.fit_mass(MassDataset(q[:100], M[:100]))
+    assert fit.rank == 39
+    assert fit.singular_values[38] > 1e-6 * fit.singular_values[0]
+    assert fit.singular_values[39] < 1e-12 * fit.singular_values[0]
+
+
+def test_mass_regressor_structure(rng):
+    q = random_configurations(rng, 4)
+    Y = ls.mass_regressor(q).reshape(4, 7, 7, 7, 10)
+    assert ls.mass_regressor(q[1]).shape == (7, 7, ls.N_MASS_PARAMS)
+    np.testing.assert_array_equal(Y, Y.transpose(0, 2, 1, 3, 4))     # M symmetric
+    for link in range(7):                               # link l moves with joints <= l only
+        assert np.all(Y[:, link + 1:, :, link] == 0)
+    turned = q.copy()
+    turned[:, 0] += 0.8                                 # a fixed base: q_1 changes nothing
+    np.testing.assert_allclose(ls.mass_regressor(turned), ls.mass_regressor(q), atol=1e-13)
+
+
+def test_mass_fit_on_noisy_labels_averages_the_noise(mass_samples):
+    q, M = mass_samples
+    rng = np.random.default_rng(4)
+    D = np.sqrt(np.mean(np.diagonal(M, axis1=1, axis2=2), axis=0))
+    noisy = M[:200] + 0.01 * D[:, None] * D * rng.standard_normal((200, 7, 7))
+    fit = ls.fit_mass(MassDataset(q[:200], noisy))
+    M_hat = fit.mass_matrices(q[200:])
+    rel = np.linalg.norm(M_hat - M[200:], axis=(1, 2)) / np.linalg.norm(M[200:], axis=(1, 2))
+    assert np.median(rel) < 0.002                       # 1 % label noise, averaged
+    assert np.all(np.linalg.eigvalsh(M_hat) > 0)
+
+
+def test_mass_fit_validates_input(mass_samples):
+    q, M = mass_samples
+    with pytest.raises(ValueError, match="rcond = 1.5 is outside"):
+        ls.fit_mass(MassDataset(q[:10], M[:10]), rcond=1.5)
+    with pytest.raises(ValueError, match=r"got \(6,\)"):
+        ls.mass_regressor(np.zeros(6))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        ls.mass_regressor([0, 0, np.inf, 0, 0, 0, 0])
+    fit = ls.fit_mass(MassDataset(q[:60], M[:60]))
+    with pytest.raises(ValueError, match=r"q\[3\] = 0.5000 rad is outside"):
+        fit.mass_matrix([0, 0, 0, 0.5, 0, 1, 0])

@@ -1,4 +1,12 @@
-r"""The classical baseline: gravity is linear in the links' masses and first moments.
+r"""The classical baselines: gravity and the mass matrix are linear in the inertial parameters.
+
+Both need what a roboticist has and a black-box network does not: the kinematics
+(:data:`pandalab.kinematics.MDH_TABLE`). :func:`fit_gravity` fits the masses and
+first moments to rest torques; :func:`fit_mass` fits masses, first moments and
+inertias to mass matrices (:func:`mass_regressor`: 39 of the 70 combinations are
+identifiable from :math:`M`, a test keeps it true).
+
+Gravity.
 
 Link :math:`l` with mass :math:`m_l` and centre of mass :math:`c_l` (in its own
 frame, pose :math:`(R_l, p_l)` in the world) has its centre of mass at
@@ -44,7 +52,7 @@ import numpy as np
 from pandalab import kinematics, robot
 from pandalab._checks import as_joint_vector
 from pandalab.dynamics import Q_TOLERANCE
-from pandalab.learning.data import GravityDataset
+from pandalab.learning.data import GravityDataset, MassDataset
 
 N = robot.N_JOINTS
 N_PARAMS = 4 * N
@@ -231,3 +239,162 @@ def fit_gravity(ds: GravityDataset, rcond: float = 1e-8) -> GravityLS:
     theta, _, rank, sv = np.linalg.lstsq(Y, tau, rcond=rcond)
     rms = float(np.sqrt(np.mean((tau - Y @ theta) ** 2)))
     return GravityLS(theta=theta, rank=int(rank), singular_values=sv, rms_residual=rms)
+
+
+# --------------------------------------------------------------------------- #
+# Mass matrix: linear in each link's mass, first moment and inertia
+# --------------------------------------------------------------------------- #
+N_MASS_PARAMS = 10 * N
+"""Size of the mass-matrix parameter vector: per link ``[m, m c (3), I_o (6)]``,
+``I_o = [Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` about the link origin, in the link frame."""
+
+_IU, _JU = np.triu_indices(N)
+
+
+def _mass_regressor_batch(Q: np.ndarray) -> np.ndarray:
+    """:func:`mass_regressor` of every row of Q, shape (n, 7, 7, 70)."""
+    R, p = _link_frames(Q)
+    z, o = R[..., 2], p                                   # joint axes and points on them
+    n = len(Q)
+    Y = np.zeros((n, N, N, N, 10))                        # (sample, i, j, link, param)
+    for link in range(N):
+        moved = np.arange(N) <= link                      # joints that move this link
+        Jw = np.where(moved[None, :, None], z, 0.0)       # (n, joint, 3)
+        Jo = np.cross(Jw, p[:, link, None] - o)           # velocity of the link origin
+        Y[..., link, 0] = np.einsum("nia,nja->nij", Jo, Jo)
+        # h . (Jo_j x Jw_i + Jo_i x Jw_j), h = R (m c): the cross term of the energy.
+        X = np.cross(Jo[:, None, :, :], Jw[:, :, None, :])        # [n, i, j] = Jo_j x Jw_i
+        Y[..., link, 1:4] = np.einsum("nab,nija->nijb", R[:, link], X + X.transpose(0, 2, 1, 3))
+        a = np.einsum("nab,nia->nib", R[:, link], Jw)     # R^T omega per joint
+        ai, aj = a[:, :, None, :], a[:, None, :, :]
+        Y[..., link, 4] = ai[..., 0] * aj[..., 0]
+        Y[..., link, 5] = ai[..., 0] * aj[..., 1] + ai[..., 1] * aj[..., 0]
+        Y[..., link, 6] = ai[..., 0] * aj[..., 2] + ai[..., 2] * aj[..., 0]
+        Y[..., link, 7] = ai[..., 1] * aj[..., 1]
+        Y[..., link, 8] = ai[..., 1] * aj[..., 2] + ai[..., 2] * aj[..., 1]
+        Y[..., link, 9] = ai[..., 2] * aj[..., 2]
+    return Y.reshape(n, N, N, N_MASS_PARAMS)
+
+
+def mass_regressor(q: np.ndarray) -> np.ndarray:
+    r"""Mass-matrix regressor :math:`Y_M(q)`, with :math:`M_{ij}(q) = Y_M[i, j]\,\pi`.
+
+    Link :math:`l` (origin :math:`p_l`, rotation :math:`R_l`) has the kinetic energy
+    :math:`\tfrac12 m v_o^\top v_o + v_o^\top (\omega \times R_l\, m c)
+    + \tfrac12 \omega^\top R_l I_o R_l^\top \omega`, with :math:`v_o = J_o \dot q`,
+    :math:`\omega = J_\omega \dot q`, :math:`J_{\omega,i} = z_i`,
+    :math:`J_{o,i} = z_i \times (p_l - o_i)` for the joints :math:`i \le l`, so
+
+    .. math:: M = \sum_l m\, J_o^\top J_o + J_\omega^\top [h]_\times J_o
+              - J_o^\top [h]_\times J_\omega + J_\omega^\top R_l I_o R_l^\top J_\omega,
+              \qquad h = R_l\, m c,
+
+    linear in :math:`\pi_l = [m, mc, I_o]` (the inertia about the link origin). The
+    hand and fingers are rigid on link 7 and fold into its :math:`\pi_7`.
+
+    Parameters
+    ----------
+    q : ndarray, shape (7,) or (n, 7)
+        Joint angles [rad]; any finite values.
+
+    Returns
+    -------
+    ndarray, shape (7, 7, 70) or (n, 7, 7, 70)
+        Columns link by link as ``[m, mc_x, mc_y, mc_z, Ixx, Ixy, Ixz, Iyy, Iyz, Izz]``
+        (units m^2, m and 1, so that ``Y pi`` is in kg m^2).
+
+    Examples
+    --------
+    >>> mass_regressor(robot.Q_READY).shape
+    (7, 7, 70)
+    """
+    Q = np.asarray(q, dtype=float)
+    if Q.shape[-1:] != (N,) or Q.ndim not in (1, 2):
+        raise ValueError(f"q must have shape (7,) or (N, 7), got {Q.shape}")
+    if not np.all(np.isfinite(Q)):
+        raise ValueError("q contains NaN or inf")
+    Y = _mass_regressor_batch(np.atleast_2d(Q))
+    return Y[0] if Q.ndim == 1 else Y
+
+
+@dataclass(frozen=True)
+class MassLS:
+    r"""A mass matrix fitted by linear least squares, :math:`\hat M(q) = Y_M(q)\,\hat\pi`.
+
+    Attributes
+    ----------
+    theta : ndarray, shape (70,)
+        Minimum-norm estimate of ``[m, m c, I_o]`` per link [kg, kg m, kg m^2].
+    rank : int
+        Numerical rank of the weighted, stacked regressor: the number of
+        identifiable parameter combinations.
+    singular_values : ndarray, shape (70,)
+        Of the weighted, stacked regressor, largest first.
+    rms_residual : float
+        RMS of the weighted residual over the training entries (units of the
+        weights: 1 is the entry's scale :math:`D_i D_j`).
+    """
+
+    theta: np.ndarray
+    rank: int
+    singular_values: np.ndarray
+    rms_residual: float
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        r""":math:`\hat M(q)` [kg m^2], shape (7, 7): ``PandaModel.mass_matrix``'s twin.
+
+        Symmetric; positive definite only as far as :math:`\hat\pi` is physical.
+        """
+        lim = robot.joint_limits()
+        q = as_joint_vector(q, "q", lim.q_min, lim.q_max, "rad", tol=Q_TOLERANCE)
+        return _mass_regressor_batch(q[None])[0] @ self.theta
+
+    def mass_matrices(self, q: np.ndarray) -> np.ndarray:
+        r""":math:`\hat M` for every row of ``q`` (n, 7) [kg m^2], shape (n, 7, 7), unchecked."""
+        return _mass_regressor_batch(np.atleast_2d(np.asarray(q, dtype=float))) @ self.theta
+
+
+def fit_mass(ds: MassDataset, rcond: float = 1e-8) -> MassLS:
+    r"""Fit :math:`\pi` to estimated mass matrices by weighted least squares.
+
+    .. math:: \hat\pi = \arg\min_\pi \sum_n \sum_{i \le j}
+              \left(\frac{M_{n,ij} - Y_M(q_n)_{ij}\,\pi}{D_i D_j}\right)^2,
+              \qquad D_j = \sqrt{\overline{M_{jj}}}
+
+    The weights are those of :func:`~pandalab.learning.networks.train_mass`, so
+    that both fit the same loss: unweighted, the shoulder's entries (up to 2 kg
+    m^2) would drown the wrist's (0.007 kg m^2). Each symmetric pair counts once.
+
+    Parameters
+    ----------
+    ds : MassDataset
+    rcond : float
+        Singular values below ``rcond`` times the largest count as zero.
+
+    Returns
+    -------
+    MassLS
+
+    Examples
+    --------
+    >>> from pandalab.dynamics import PandaModel
+    >>> from pandalab.learning.data import MassDataset
+    >>> lim = robot.joint_limits()
+    >>> q = np.random.default_rng(0).uniform(lim.q_min, lim.q_max, size=(20, 7))
+    >>> with PandaModel() as model:
+    ...     M = np.array([model.mass_matrix(qi) for qi in q])
+    >>> fit = fit_mass(MassDataset(q, M))
+    >>> bool(np.allclose(fit.mass_matrices(q), M, atol=1e-9))
+    True
+    """
+    if not (np.isfinite(rcond) and 0 < rcond < 1):
+        raise ValueError(f"rcond = {rcond} is outside (0, 1)")
+    M = np.asarray(ds.M, dtype=float)
+    D = np.sqrt(np.clip(np.mean(np.diagonal(M, axis1=1, axis2=2), axis=0), 1e-300, None))
+    w = 1.0 / (D[_IU] * D[_JU])
+    Y = _mass_regressor_batch(np.asarray(ds.q, dtype=float))[:, _IU, _JU] * w[:, None]
+    y = M[:, _IU, _JU] * w
+    theta, _, rank, sv = np.linalg.lstsq(Y.reshape(-1, N_MASS_PARAMS), y.reshape(-1),
+                                         rcond=rcond)
+    rms = float(np.sqrt(np.mean((y.reshape(-1) - Y.reshape(-1, N_MASS_PARAMS) @ theta) ** 2)))
+    return MassLS(theta=theta, rank=int(rank), singular_values=sv, rms_residual=rms)
