@@ -6,9 +6,7 @@ first moments to rest torques; :func:`fit_mass` fits masses, first moments and
 inertias to mass matrices (:func:`mass_regressor`: 39 of the 70 combinations are
 identifiable from :math:`M`, a test keeps it true).
 
-Gravity.
-
-Link :math:`l` with mass :math:`m_l` and centre of mass :math:`c_l` (in its own
+**Gravity.** Link :math:`l` with mass :math:`m_l` and centre of mass :math:`c_l` (in its own
 frame, pose :math:`(R_l, p_l)` in the world) has its centre of mass at
 :math:`p_l + R_l c_l`; its potential energy is :math:`-m_l\, g^\top (p_l + R_l c_l)`.
 Differentiating along joint :math:`i` (axis :math:`z_i` through :math:`o_i`, moving
