@@ -48,9 +48,10 @@ OBJECT_COLOUR = (0.85, 0.1, 0.1, 1.0)
 """RGBA of the object, which the detector looks for."""
 GOAL_XY = np.array([0.50, 0.30])
 """Where the object is to be put down [m]."""
-WALL_CENTRE = (0.50, 0.05, 0.15)
-"""Centre of the wall between the region and the goal [m]."""
-WALL_SIZE = (0.30, 0.04, 0.30)
+WALL_CENTRE = (0.50, 0.10, 0.125)
+"""Centre of the wall between the region and the goal [m]: midway, so that the
+forearm reaching down to the region's edge keeps clear of it."""
+WALL_SIZE = (0.30, 0.04, 0.25)
 """Edge lengths of the wall [m]."""
 
 SEARCH_VIEWS = ((0.50, -0.20, 0.50), (0.42, -0.12, 0.55), (0.58, -0.28, 0.55))
@@ -66,7 +67,7 @@ GRASP_DEPTH = OBJECT_SIZE[2] / 2
 the controller's payload model (a point mass at the grasp point) puts its mass."""
 CLEARANCE = 0.10
 """Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
-IK_ATTEMPTS = 5
+IK_ATTEMPTS = 10
 """IK solutions tried (from the current pose, then from random ones) for a free one."""
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
           "retreat")
@@ -344,13 +345,15 @@ class _PickAndPlace:
         q0, residual = self._q_reference(), None
         for _ in range(IK_ATTEMPTS):
             try:
-                q = kinematics.ik(T, q0, frame=frame, rng=self.rng)
+                q = kinematics.ik(T, q0, frame=frame, rng=self.rng, posture=q0)
             except IKError as error:
                 residual = error.residual
             else:
                 if self.checker.is_free(q):
                     return q
-            q0 = kinematics.Q_MIDDLE + self.rng.uniform(-0.5, 0.5, robot.N_JOINTS)
+            # Another elbow position: joints 1 and 3 swing it about the shoulder-wrist line.
+            q0 = robot.Q_READY.copy()
+            q0[[0, 2]] += self.rng.uniform(-0.8, 0.8, 2)
         found = ("only solutions in collision" if residual is None
                  else f"residual {residual:.1e}")
         raise _AbortError(f"no collision-free inverse kinematics solution {what} ({found})")
