@@ -628,6 +628,122 @@ def plot_matrix(A, *, ax: Axes | None = None, title: str | None = None,
     return ax
 
 
+def box_footprint(box: BoxTrack) -> np.ndarray:
+    """Corners of a box's outline seen from above, at its first pose [m].
+
+    The convex hull of the eight corners projected on the table plane, counter-
+    clockwise: the box's rectangle when it stands upright, its shadow when tilted.
+
+    Returns
+    -------
+    ndarray, shape (k, 2)
+        x, y of the outline's corners, 4 <= k <= 8.
+
+    Examples
+    --------
+    >>> box = BoxTrack("cube", (0.2, 0.1, 0.05), (0.5, 0.5, 0.5), [0.5, 0.0, 0.025])
+    >>> box_footprint(box).round(3)
+    array([[ 0.4 , -0.05],
+           [ 0.6 , -0.05],
+           [ 0.6 ,  0.05],
+           [ 0.4 ,  0.05]])
+    """
+    from scipy.spatial import ConvexHull
+
+    from pandalab.kinematics import quat_xyzw_to_matrix
+
+    position = box.positions if box.positions.ndim == 1 else box.positions[0]
+    quaternion = box.quaternions if box.quaternions.ndim == 1 else box.quaternions[0]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    corners = position + (signs * np.asarray(box.size) / 2) @ quat_xyzw_to_matrix(quaternion).T
+    xy = corners[:, :2]
+    hull = ConvexHull(xy)
+    outline = xy[hull.vertices]           # counter-clockwise, from an arbitrary corner
+    start = np.lexsort((outline[:, 0], outline[:, 1]))[0]    # lowest y, then lowest x
+    return np.roll(outline, -start, axis=0)
+
+
+def plot_top_view(boxes: Sequence[BoxTrack], *, ax: Axes | None = None,
+                  title: str | None = None) -> Axes:
+    """The scene seen from above: each box's footprint and the robot's base at the origin.
+
+    Parameters
+    ----------
+    boxes : sequence of BoxTrack
+        Drawn filled in their colour at their first pose, named in the legend.
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure when None.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        Equal scales in x and y [m], so that distances read true.
+    """
+    from matplotlib.patches import Polygon
+
+    ax = _new_axes(ax)
+    for box in boxes:
+        if not isinstance(box, BoxTrack):
+            raise ValueError(f"boxes must hold BoxTrack objects, got {type(box).__name__}")
+        ax.add_patch(Polygon(box_footprint(box), closed=True, facecolor=box.colour,
+                             edgecolor="k", lw=0.8, alpha=0.8, label=box.name))
+    ax.plot(0.0, 0.0, "k^", ms=9, label="robot base")
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    return ax
+
+
+def mark_phases(ax: Axes, t, phase, names: Sequence[str], *, alpha: float = 0.08) -> Axes:
+    """Shade every other phase of a time series and name each phase at the top.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+        A plot against time [s], e.g. from :func:`plot_joint_series`.
+    t : array_like, shape (N,)
+        Time of each sample [s], increasing.
+    phase : array_like of int, shape (N,)
+        Index into ``names`` of each sample; a phase is a run of equal indices
+        and lasts until the next one starts.
+    names : sequence of str
+        Phase names.
+    alpha : float
+        Opacity of the shading, in [0, 1].
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        ``ax``, with one text per phase that occurs.
+    """
+    t = np.asarray(t, dtype=float)
+    phase = np.asarray(phase)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"t must have shape (N,) with N >= 1, got {t.shape}")
+    if phase.shape != t.shape or not np.issubdtype(phase.dtype, np.integer):
+        raise ValueError(f"phase must be integers of shape {t.shape}, got {phase.dtype} "
+                         f"{phase.shape}")
+    if phase.min() < 0 or phase.max() >= len(names):
+        raise ValueError(f"phase holds indices from {phase.min()} to {phase.max()}, outside "
+                         f"[0, {len(names) - 1}] for {len(names)} names")
+    alpha = as_positive(alpha, "alpha", 1.0, allow_zero=True)
+    starts = np.flatnonzero(np.r_[True, phase[1:] != phase[:-1]])
+    ends = np.r_[t[starts[1:]], t[-1]]
+    for k, (i, end) in enumerate(zip(starts, ends, strict=True)):
+        if k % 2 == 0:
+            ax.axvspan(t[i], end, color="k", alpha=alpha, lw=0)
+        # x in data, y in axes coordinates: the labels stay at the top whatever the scale.
+        ax.text((t[i] + end) / 2, 0.98, names[phase[i]], transform=ax.get_xaxis_transform(),
+                ha="center", va="top", rotation=90, fontsize="x-small", color="0.3")
+    return ax
+
+
 def plot_rgbd(image: CameraImage, *, axes: Sequence[Axes] | None = None) -> Sequence[Axes]:
     """Show an RGB-D frame: the colour image beside the metric depth.
 

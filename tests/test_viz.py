@@ -287,6 +287,57 @@ def test_plot_matrix(viz_close_figures):
         viz.plot_matrix(np.zeros(3))
 
 
+def test_box_footprint_is_the_rectangle_upright_and_turns_with_the_box():
+    upright = viz.BoxTrack("b", (0.2, 0.1, 0.3), (0.5, 0.5, 0.5), [0.5, -0.2, 0.15])
+    np.testing.assert_allclose(viz.box_footprint(upright),
+                               [[0.4, -0.25], [0.6, -0.25], [0.6, -0.15], [0.4, -0.15]],
+                               atol=1e-12)
+    # Turned 90 degrees about z: the long side now lies along y.
+    s = np.sin(np.pi / 4)
+    turned = viz.BoxTrack("b", (0.2, 0.1, 0.3), (0.5, 0.5, 0.5), [0.5, -0.2, 0.15],
+                          quaternions=[0.0, 0.0, s, s])
+    outline = viz.box_footprint(turned)
+    np.testing.assert_allclose(outline.min(axis=0), [0.45, -0.3], atol=1e-12)
+    np.testing.assert_allclose(outline.max(axis=0), [0.55, -0.1], atol=1e-12)
+    # Tipped 45 degrees about x: the shadow is wider than the box in y.
+    tipped = viz.BoxTrack("b", (0.2, 0.1, 0.3), (0.5, 0.5, 0.5), [0.5, -0.2, 0.15],
+                          quaternions=[np.sin(np.pi / 8), 0.0, 0.0, np.cos(np.pi / 8)])
+    width = np.ptp(viz.box_footprint(tipped)[:, 1])
+    assert width == pytest.approx((0.1 + 0.3) * np.sqrt(0.5))
+    # A moving box is drawn where it starts.
+    moving = viz.BoxTrack("b", (0.2, 0.1, 0.3), (0.5, 0.5, 0.5),
+                          np.array([[0.5, -0.2, 0.15], [0.0, 0.0, 1.0]]))
+    np.testing.assert_allclose(viz.box_footprint(moving), viz.box_footprint(upright))
+
+
+def test_plot_top_view_draws_each_box_and_the_base(viz_close_figures):
+    boxes = [viz.BoxTrack("wall", (0.3, 0.04, 0.3), (0.6, 0.6, 0.65), [0.5, 0.05, 0.15]),
+             viz.BoxTrack("object", (0.04, 0.04, 0.08), (0.85, 0.1, 0.1), [0.5, -0.2, 0.04])]
+    ax = viz.plot_top_view(boxes, title="scene")
+    assert [patch.get_label() for patch in ax.patches] == ["wall", "object"]
+    np.testing.assert_allclose(ax.patches[0].get_xy()[:4], viz.box_footprint(boxes[0]))
+    assert ax.get_aspect() == 1.0 and ax.get_title() == "scene"
+    assert [x.get_text() for x in ax.get_legend().get_texts()] == ["wall", "object",
+                                                                   "robot base"]
+    with pytest.raises(ValueError, match="boxes must hold BoxTrack objects, got dict"):
+        viz.plot_top_view([{"name": "wall"}])
+
+
+def test_mark_phases_shades_every_other_phase_and_names_each(viz_close_figures):
+    t = np.arange(10.0)
+    phase = np.array([0, 0, 0, 2, 2, 3, 3, 3, 3, 3])        # phase 1 never happens
+    ax = plt.subplots()[1]
+    assert viz.mark_phases(ax, t, phase, ["a", "b", "c", "d"]) is ax
+    assert [text.get_text() for text in ax.texts] == ["a", "c", "d"]
+    spans = [patch.get_x() for patch in ax.patches]         # phases 0 and 3 shaded, 2 not
+    assert spans == [0.0, 5.0] and ax.patches[1].get_width() == pytest.approx(4.0)
+    assert [text.get_position()[0] for text in ax.texts] == [1.5, 4.0, 7.0]
+    with pytest.raises(ValueError, match=r"phase holds indices from 0 to 3, outside \[0, 2\]"):
+        viz.mark_phases(ax, t, phase, ["a", "b", "c"])
+    with pytest.raises(ValueError, match=r"phase must be integers of shape \(10,\)"):
+        viz.mark_phases(ax, t, phase.astype(float), ["a", "b", "c", "d"])
+
+
 def test_plot_rgbd_shows_colour_and_depth():
     from pandalab.sim import PandaSim
 
