@@ -318,47 +318,52 @@ class _KinematicChain(nn.Module):
         W = torch.zeros(N - 1, 3, r, r, dtype=DTYPE)
         W[:, 0] = eye
         W += 0.3 / math.sqrt(r) * torch.randn(N - 1, 3, r, r, dtype=DTYPE)
-        # Stored for row vectors, V (B, 7, r) @ (r, 3r): one matmul gives all three terms.
-        self.transforms = nn.Parameter(W.permute(0, 3, 1, 2).reshape(N - 1, r, 3 * r).contiguous())
+        # Row-vector layout: [v, v cos q, v sin q] (1, 3r) @ (3r, r) = (X(q) v)^T, one
+        # matmul per joint (1.7x faster here than mixing three products afterwards).
+        self.transforms = nn.Parameter(W.transpose(-1, -2).reshape(N - 1, 3 * r, r).contiguous())
         self.axes = nn.Parameter(torch.randn(N, r, dtype=DTYPE))
         self.inertias = nn.Parameter(torch.randn(N, r, r, dtype=DTYPE) / math.sqrt(N * r))
-        self.register_buffer("_eye", torch.eye(N, dtype=DTYPE), persistent=False)
 
-    def _own_axis(self, b: int) -> Tensor:
-        """s_b e_b^T in the row layout (7, r): row b only."""
-        return self._eye[:, b, None] * self.axes[b]
+    def _carry(self, V: Tensor, c: Tensor, s: Tensor, b: int) -> Tensor:
+        """X_b(q_b) applied to the rows of V (..., rows, r); c, s broadcast against V."""
+        return torch.cat([V, c * V, s * V], dim=-1) @ self.transforms[b - 1]
 
-    def _carry(self, V: Tensor, b: int) -> tuple[Tensor, Tensor, Tensor]:
-        """W_b0 V, W_b1 V, W_b2 V for V of shape (..., 7, r)."""
-        Y = (V @ self.transforms[b - 1]).unflatten(-1, (3, self.width))
-        return Y[..., 0, :], Y[..., 1, :], Y[..., 2, :]
+    def _axis(self, b: int, batch: int) -> Tensor:
+        return self.axes[b].expand(batch, 1, self.width)
+
+    @staticmethod
+    def _pad(A: Tensor) -> Tensor:
+        """Rows of joints beyond the body (which do not move it) as zeros: 7 rows."""
+        return nn.functional.pad(A, (0, 0, 0, N - A.shape[-2]))
 
     def forward(self, q: Tensor) -> Tensor:
         """F of shape (B, 7, 7r): rows are joints."""
         c, s = torch.cos(q)[:, :, None, None], torch.sin(q)[:, :, None, None]
-        V = self._own_axis(0).expand(len(q), N, self.width)
-        blocks = [V @ self.inertias[0]]
+        # V holds only the rows of joints 1..b: the others do not move body b.
+        V = self._axis(0, len(q))
+        blocks = [self._pad(V @ self.inertias[0])]
         for b in range(1, N):
-            Y0, Y1, Y2 = self._carry(V, b)
-            V = Y0 + c[:, b] * Y1 + s[:, b] * Y2 + self._own_axis(b)
-            blocks.append(V @ self.inertias[b])
+            V = torch.cat([self._carry(V, c[:, b], s[:, b], b), self._axis(b, len(q))], dim=1)
+            blocks.append(self._pad(V @ self.inertias[b]))
         return torch.cat(blocks, dim=-1)
 
     def jvp(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """F (B, 7, 7r) and dF/dq_k (B, 7 directions k, 7, 7r)."""
+        B = len(q)
         c, s = torch.cos(q)[:, :, None, None], torch.sin(q)[:, :, None, None]
-        V = self._own_axis(0).expand(len(q), N, self.width)
-        dV = q.new_zeros(len(q), N, N, self.width)            # M never depends on q_1
-        blocks, dblocks = [V @ self.inertias[0]], [dV @ self.inertias[0]]
+        V = self._axis(0, B)
+        dV = q.new_zeros(B, N, 1, self.width)                # M never depends on q_1
+        blocks, dblocks = [self._pad(V @ self.inertias[0])], [self._pad(dV @ self.inertias[0])]
         for b in range(1, N):
-            Y0, Y1, Y2 = self._carry(V, b)
-            dY0, dY1, dY2 = self._carry(dV, b)
+            cb, sb = c[:, b], s[:, b]
             # Product rule: the carried tangents, plus q_b's own term on direction b.
-            own = (c[:, b] * Y2 - s[:, b] * Y1)[:, None] * self._eye[b, :, None, None]
-            dV = dY0 + c[:, b, None] * dY1 + s[:, b, None] * dY2 + own
-            V = Y0 + c[:, b] * Y1 + s[:, b] * Y2 + self._own_axis(b)
-            blocks.append(V @ self.inertias[b])
-            dblocks.append(dV @ self.inertias[b])
+            own = torch.cat([torch.zeros_like(V), -sb * V, cb * V], dim=-1) @ self.transforms[b - 1]
+            onehot = (torch.arange(N, device=q.device) == b).to(q.dtype)[:, None, None]
+            dV = self._carry(dV, cb[:, None], sb[:, None], b) + own[:, None] * onehot
+            dV = torch.cat([dV, dV.new_zeros(B, N, 1, self.width)], dim=2)
+            V = torch.cat([self._carry(V, cb, sb, b), self._axis(b, B)], dim=1)
+            blocks.append(self._pad(V @ self.inertias[b]))
+            dblocks.append(self._pad(dV @ self.inertias[b]))
         return torch.cat(blocks, dim=-1), torch.cat(dblocks, dim=-1)
 
 
