@@ -323,6 +323,10 @@ class _KinematicChain(nn.Module):
         self.transforms = nn.Parameter(W.transpose(-1, -2).reshape(N - 1, 3 * r, r).contiguous())
         self.axes = nn.Parameter(torch.randn(N, r, dtype=DTYPE))
         self.inertias = nn.Parameter(torch.randn(N, r, r, dtype=DTYPE) / math.sqrt(N * r))
+        # _direction[b] selects slot 1 + b of the stacked value-and-tangents in jvp().
+        direction = torch.zeros(N, 1 + N, 1, 1, dtype=DTYPE)
+        direction[torch.arange(N), 1 + torch.arange(N)] = 1.0
+        self.register_buffer("_direction", direction, persistent=False)
 
     def _carry(self, V: Tensor, c: Tensor, s: Tensor, b: int) -> Tensor:
         """X_b(q_b) applied to the rows of V (..., rows, r); c, s broadcast against V."""
@@ -349,22 +353,22 @@ class _KinematicChain(nn.Module):
 
     def jvp(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """F (B, 7, 7r) and dF/dq_k (B, 7 directions k, 7, 7r)."""
-        B = len(q)
-        c, s = torch.cos(q)[:, :, None, None], torch.sin(q)[:, :, None, None]
-        V = self._axis(0, B)
-        dV = q.new_zeros(B, N, 1, self.width)                # M never depends on q_1
-        blocks, dblocks = [self._pad(V @ self.inertias[0])], [self._pad(dV @ self.inertias[0])]
+        B, r = len(q), self.width
+        c, s = torch.cos(q)[:, :, None, None, None], torch.sin(q)[:, :, None, None, None]
+        # Z[:, 0] is V, Z[:, 1 + k] its derivative along q_k: carrying is linear, so
+        # one matmul moves both. M never depends on q_1: its derivative starts at 0.
+        Z = nn.functional.pad(self.axes[0].expand(B, 1, 1, r), (0, 0, 0, 0, 0, N))
+        blocks = [self._pad(Z @ self.inertias[0])]
         for b in range(1, N):
-            cb, sb = c[:, b], s[:, b]
-            # Product rule: the carried tangents, plus q_b's own term on direction b.
-            own = torch.cat([torch.zeros_like(V), -sb * V, cb * V], dim=-1) @ self.transforms[b - 1]
-            onehot = (torch.arange(N, device=q.device) == b).to(q.dtype)[:, None, None]
-            dV = self._carry(dV, cb[:, None], sb[:, None], b) + own[:, None] * onehot
-            dV = torch.cat([dV, dV.new_zeros(B, N, 1, self.width)], dim=2)
-            V = torch.cat([self._carry(V, cb, sb, b), self._axis(b, B)], dim=1)
-            blocks.append(self._pad(V @ self.inertias[b]))
-            dblocks.append(self._pad(dV @ self.inertias[b]))
-        return torch.cat(blocks, dim=-1), torch.cat(dblocks, dim=-1)
+            V = Z[:, :1]
+            # Product rule: d/dq_b of cos and sin in X_b(q_b), on direction b only.
+            own = torch.cat([-s[:, b] * V, c[:, b] * V], dim=-1) @ self.transforms[b - 1, r:]
+            Z = self._carry(Z, c[:, b], s[:, b], b) + own * self._direction[b]
+            new_row = nn.functional.pad(self.axes[b].expand(B, 1, 1, r), (0, 0, 0, 0, 0, N))
+            Z = torch.cat([Z, new_row], dim=2)
+            blocks.append(self._pad(Z @ self.inertias[b]))
+        F = torch.cat(blocks, dim=-1)
+        return F[:, 0], F[:, 1:]
 
 
 class MassNet(nn.Module):
