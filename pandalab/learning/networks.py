@@ -57,9 +57,15 @@ relative Frobenius error but held-out ones only to 6.4 %. Less capacity (hidden
 loss (4.6 %, with the wrist's diagonal entries off by 30-100 %), a tall factor
 with 42 rows (4.6 %) or one MLP per body and joint (3.8 %, in 3 min of CPU) did not
 reach 3 %. ``"kinematic"`` generalises as it fits (training and held-out errors
-within 0.1 % of each other) and reached 1.4 % from 300 configurations and 0.4 %
-from 1000; on probe-estimated labels (450 configurations, encoder noise 3e-5 rad,
-labels themselves 2.5 % off) it reached 1.5 %, against 12 % for ``"chain"``.
+within 0.1 % of each other). In the benchmark (40 s budget per network on a busy
+machine) it reached 0.7 % from 100 configurations, 0.3 % from 300 and 0.4 % from
+1000 (cut short by the budget; ``"chain"`` 8 %, ``"dense"`` 9 %), and 1.5 % on
+probe-estimated labels (450 configurations, encoder noise 3e-5 rad, labels
+themselves 2.4 % off; ``"chain"`` 13 %), positive definite everywhere; its
+:math:`\hat C \dot q` is off by 1-4 % (median) where ``"chain"``'s is off by
+33-47 %. Least squares on the known kinematics
+(:func:`pandalab.learning.least_squares.fit_mass`) is more accurate still
+(0.05-0.15 % on the same synthetic labels, 0.9 % on the probe labels).
 
 Coriolis (:func:`christoffel_from_mass`, :func:`coriolis_from_mass`): the
 Christoffel symbols of the first kind of :math:`\hat M`, from its exact derivative
@@ -74,8 +80,12 @@ error at 55 s); float64 keeps the derivatives behind :math:`\hat C` exact to
 These networks are small: one torch thread trains them as fast as two on an idle
 2-core machine, and several times faster when anything else is running, so call
 ``torch.set_num_threads(1)`` before training (the library leaves that global alone).
-With the defaults, 2000 gravity samples train in about 45 s and 1000 mass
-matrices in about 2 min on one core; ``time_budget_s`` caps either.
+With the defaults, 2000 gravity samples train in about 45 s on one core; 450
+probe-estimated mass matrices reach 3 % in about 10 s of CPU time and 1.5 % in
+about 20 s, and patience ends training after about 30 s; ``time_budget_s`` caps
+either. Most of the mass network's progress is L-BFGS's: after the 200 Adam epochs
+(6 s) the error is still about 50 %, but Adam's start helps: 50 L-BFGS epochs from
+it reached 0.7 % on 1000 configurations, against 1.2 % from the initial weights.
 """
 
 from __future__ import annotations
