@@ -47,10 +47,12 @@ import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_vector
+from pandalab.dynamics import Q_TOLERANCE
 from pandalab.kinematics import jacobian_and_derivative
 
 N = robot.N_JOINTS
 _TAU_MAX = robot.joint_limits().tau_max
+_Q_MIN, _Q_MAX = robot.joint_limits().q_min, robot.joint_limits().q_max
 
 
 class DynamicsModel(Protocol):
@@ -446,6 +448,28 @@ ight).
 # The loop
 # --------------------------------------------------------------------------- #
 
+def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float) -> str | None:
+    """Why the run must stop (tracking lost, or the arm at a joint limit), or None."""
+    error = np.abs(q - q_d)
+    if error.max() > max_error:
+        j = int(np.argmax(error))
+        return f"tracking lost at t = {t:.3f} s: joint {j + 1} is {q[j] - q_d[j]:+.3f} rad off"
+    outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
+    if len(outside):
+        j = int(outside[0])
+        return f"tracking lost at t = {t:.3f} s: joint {j + 1} at {q[j]:+.3f} rad, past its limit"
+    return None
+
+
+def first_reading(sim, attempts: int = 1000):
+    """The first joint reading ``sim`` gives (faults may drop some), or RuntimeError."""
+    for _ in range(attempts):
+        reading = sim.read_joints()
+        if reading is not None:
+            return reading
+    raise RuntimeError(f"no joint reading in {attempts} attempts: every reading is dropped")
+
+
 @dataclass
 class RunLog:
     """What happened in :func:`run`, one row per control period.
@@ -468,6 +492,8 @@ class RunLog:
         The Lyapunov function, when a truth model was given.
     recorded : ndarray, shape (K, d) or None
         What ``record`` returned each period.
+    stopped : str or None
+        Why the run stopped before its end (``max_error`` exceeded), else None.
     """
 
     t: np.ndarray
@@ -480,6 +506,7 @@ class RunLog:
     m_hat: np.ndarray
     V: np.ndarray | None = field(default=None)
     recorded: np.ndarray | None = field(default=None)
+    stopped: str | None = field(default=None)
 
     def tracking_rms(self) -> float:
         """RMS over time and joints of the true tracking error :math:`q - q_d` [rad]."""
@@ -492,11 +519,14 @@ class RunLog:
 
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
         truth=None, true_mass: float = 0.0,
-        record: Callable[[], np.ndarray] | None = None) -> RunLog:
+        record: Callable[[], np.ndarray] | None = None,
+        max_error: float | None = None) -> RunLog:
     """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
 
     Each period: read the joints (noisy, as configured in ``sim``), update
     ``joint_filter`` if given and use its estimate, command the torque, step.
+    A missing reading (``sim.read_joints()`` returning None, a fault) leaves the
+    filter's prediction standing; without a filter the last reading is reused.
 
     Parameters
     ----------
@@ -517,6 +547,11 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     record : callable, optional
         Called before each step; its (d,) results are kept in ``RunLog.recorded``
         (e.g. an object's pose and the gripper opening, for a replay).
+    max_error : float, optional
+        Stop when the estimated tracking error of any joint exceeds this [rad],
+        or a joint is past its limit (the log then ends there and says why in
+        ``stopped``): a controller that has lost the reference should not drive
+        the arm on.
 
     Returns
     -------
@@ -532,12 +567,23 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     record_v = truth is not None and isinstance(controller, AdaptiveController)
     V = np.empty(steps) if record_v else None
     recorded = [] if record is not None else None
+    last = None
     for k in range(steps):
         reading = sim.read_joints()
-        q, dq = reading.q, reading.dq
+        if reading is not None:
+            last = reading
         if joint_filter is not None:
-            joint_filter.update(q)
+            if reading is not None:        # a missing reading: the prediction stands
+                joint_filter.update(reading.q)
             q, dq = joint_filter.q, joint_filter.dq
+        else:
+            last = last or first_reading(sim)
+            q, dq = last.q, last.dq
+        stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error)
+        if stopped:
+            return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
+                                     log["tau"], m_hat, V, _stack(recorded)), k,
+                              stopped)
         log["q"][k], log["dq"][k] = sim.q, sim.dq
         if record is not None:
             recorded.append(record())
@@ -551,4 +597,16 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
             joint_filter.predict(tau)
         sim.step(tau)
     return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V,
-                  None if record is None else np.array(recorded).reshape(steps, -1))
+                  _stack(recorded))
+
+
+def _stack(recorded: list | None) -> np.ndarray | None:
+    return None if recorded is None else np.array(recorded).reshape(len(recorded), -1)
+
+
+def _truncated(log: RunLog, k: int, stopped: str) -> RunLog:
+    """The first ``k`` rows of ``log`` (those that ran), with the reason it stopped."""
+    rows = {name: getattr(log, name)[:k] for name in
+            ("t", "q", "dq", "q_d", "dq_d", "q_est", "tau", "m_hat")}
+    return RunLog(**rows, V=None if log.V is None else log.V[:k],
+                  recorded=None if log.recorded is None else log.recorded[:k], stopped=stopped)

@@ -32,12 +32,29 @@ from __future__ import annotations
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+from scipy import stats
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_vector
 from pandalab.perception import Detection, project, project_jacobian
 
 N = robot.N_JOINTS
+
+
+MAX_REJECTIONS = 20
+"""Readings in a row the gate of :class:`JointFilter` may refuse (20 ms at 1 kHz)."""
+
+
+def gate_threshold(n: int = N, false_alarm: float = 1e-4) -> float:
+    """Chi-square gate for ``n`` readings that a good reading exceeds with probability
+    ``false_alarm``.
+
+    Examples
+    --------
+    >>> round(gate_threshold(7, 1e-4), 2)
+    29.88
+    """
+    return float(stats.chi2.ppf(1.0 - as_positive(false_alarm, "false_alarm", 0.5), n))
 
 
 class JointFilter:
@@ -61,19 +78,27 @@ class JointFilter:
     q0, dq0 : ndarray, shape (7,), optional
         Initial estimate (default: the ready pose at rest), with standard
         deviations ``sigma_q`` and 0.1 rad/s.
+    gate : float, optional
+        Outlier gate: a reading whose innovation has a squared Mahalanobis
+        distance :math:`y^\top S^{-1} y` above ``gate`` is rejected (for 7
+        readings, :func:`gate_threshold` gives the chi-square quantile). After
+        :data:`MAX_REJECTIONS` rejections in a row the next reading is taken
+        anyway: then it is the estimate that is off, not the sensor.
 
     Examples
     --------
     >>> f = JointFilter(1e-3, sigma_q=1e-3)
     >>> f.predict(np.zeros(7))
     >>> f.update(robot.Q_READY + 1e-3)
+    True
     >>> f.q.shape, f.dq.shape
     ((7,), (7,))
     """
 
     def __init__(self, dt: float, sigma_q: float, *, model=None,
                  sigma_acc: float | None = None, sigma_dq: float | None = None,
-                 q0: np.ndarray | None = None, dq0: np.ndarray | None = None):
+                 q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
+                 gate: float | None = None):
         self.dt = as_positive(dt, "dt", 1.0)
         self.sigma_q = as_positive(sigma_q, "sigma_q", 1.0)
         self.model = model
@@ -85,6 +110,9 @@ class JointFilter:
         q0 = robot.Q_READY if q0 is None else as_vector(q0, "q0", N)
         dq0 = np.zeros(N) if dq0 is None else as_vector(dq0, "dq0", N)
         self.kf = self._build(q0, dq0)
+        self.gate = None if gate is None else as_positive(gate, "gate", 1e6)
+        self.rejected = 0          # readings refused by the gate, in total
+        self._rejected_in_row = 0
 
     def _build(self, q0: np.ndarray, dq0: np.ndarray) -> KalmanFilter:
         dt, eye, zero = self.dt, np.eye(N), np.zeros((N, N))
@@ -131,15 +159,36 @@ class JointFilter:
         # x = F x + B u;  P = F P F' + Q
         self.kf.predict(u=self.predicted_acceleration(tau).reshape(-1, 1))
 
-    def update(self, q_measured: np.ndarray, dq_measured: np.ndarray | None = None) -> None:
-        """Correct with one reading of the encoders (and of the velocities, if configured)."""
+    def update(self, q_measured: np.ndarray, dq_measured: np.ndarray | None = None) -> bool:
+        """Correct with one reading of the encoders (and of the velocities, if configured).
+
+        Returns
+        -------
+        bool
+            False when the gate rejected the reading (the estimate is unchanged).
+        """
         z = as_vector(q_measured, "q_measured", N)
         if self.sigma_dq is not None:
             if dq_measured is None:
                 raise ValueError("dq_measured is required: the filter was built with sigma_dq")
             z = np.r_[z, as_vector(dq_measured, "dq_measured", N)]
+        z = z.reshape(-1, 1)
+        if self.gate is not None and self.mahalanobis2(z) > self.gate:
+            if self._rejected_in_row < MAX_REJECTIONS:
+                self.rejected += 1
+                self._rejected_in_row += 1
+                return False
+        self._rejected_in_row = 0
         # y = z - H x;  K = P H' (H P H' + R)^-1;  x = x + K y
-        self.kf.update(z.reshape(-1, 1))
+        self.kf.update(z)
+        return True
+
+    def mahalanobis2(self, z: np.ndarray) -> float:
+        """Squared Mahalanobis distance of a reading from the prediction, :math:`y^T S^{-1} y`."""
+        kf = self.kf
+        y = z.reshape(-1, 1) - kf.H @ kf.x
+        S = kf.H @ kf.P @ kf.H.T + kf.R
+        return float((y.T @ np.linalg.solve(S, y))[0, 0])
 
 
 class LandmarkFilter:

@@ -105,6 +105,89 @@ class JointReading:
     dq: np.ndarray  # (7,) [rad/s]
 
 
+@dataclass(frozen=True)
+class Faults:
+    """Faults to inject into the simulated robot, all off by default.
+
+    Each is drawn from the simulator's seeded generator, so a faulty run is as
+    repeatable as a clean one.
+
+    Attributes
+    ----------
+    reading_dropout : float
+        Probability that a joint reading is missing: ``read_joints`` returns None.
+    reading_spikes : float
+        Probability that a reading carries an outlier of ``spike_size`` on one joint.
+    spike_size : float
+        Size of an outlier [rad].
+    frame_dropout : float
+        Probability that a camera frame is lost: ``camera_image`` returns None.
+    occlusion : tuple of 2 floats, optional
+        Simulated-time window [s] in which the objects are hidden from the camera.
+    mass_change : tuple of 2 floats, optional
+        ``(delay, mass)``: ``delay`` seconds after an object first rises 5 cm above
+        the table (lift-off), its mass becomes ``mass`` [kg].
+    slip_after : float, optional
+        That many seconds after lift-off the grip fails: the fingers squeeze with
+        :data:`WEAK_GRIP` only, and the object slides out. (Lowering the
+        object's friction instead does not work: Bullet keeps the friction of a
+        contact from when it formed.)
+    torque_scale : float
+        Fraction of the torque limits the motors deliver, in (0, 1]: commands
+        saturate earlier.
+    """
+
+    reading_dropout: float = 0.0
+    reading_spikes: float = 0.0
+    spike_size: float = 0.05
+    frame_dropout: float = 0.0
+    occlusion: tuple[float, float] | None = None
+    mass_change: tuple[float, float] | None = None
+    slip_after: float | None = None
+    torque_scale: float = 1.0
+
+    def __post_init__(self):
+        for name in ("reading_dropout", "reading_spikes", "frame_dropout"):
+            as_positive(getattr(self, name), name, 1.0, allow_zero=True)
+        as_positive(self.spike_size, "spike_size", 1.0)
+        as_positive(self.torque_scale, "torque_scale", 1.0)
+        if self.occlusion is not None:
+            start, end = as_vector(self.occlusion, "occlusion", 2)
+            if not 0 <= start < end:
+                raise ValueError(f"occlusion = {self.occlusion} must be a window "
+                                 "0 <= start < end [s]")
+        if self.mass_change is not None:
+            delay, mass = as_vector(self.mass_change, "mass_change", 2)
+            as_positive(delay, "mass_change delay", 3600.0, allow_zero=True)
+            as_positive(mass, "mass_change mass", 10.0)
+        if self.slip_after is not None:
+            as_positive(self.slip_after, "slip_after", 3600.0, allow_zero=True)
+
+    @property
+    def any(self) -> bool:
+        """Whether any fault is on."""
+        return self != Faults()
+
+
+@dataclass
+class FaultLog:
+    """What :class:`Faults` did during a run (counts, and when the events fired [s])."""
+
+    readings_dropped: int = 0
+    readings_spiked: int = 0
+    frames_dropped: int = 0
+    frames_occluded: int = 0
+    lift_off_time: float | None = None
+    mass_changed_at: float | None = None
+    slipped_at: float | None = None
+
+
+LIFT_OFF_HEIGHT = 0.05
+"""How far above its start an object must rise to count as lifted [m] (faults)."""
+WEAK_GRIP = 1.0
+"""Squeezing force of the hand after ``Faults.slip_after`` [N]."""
+
+
 def _as_friction(friction: str | JointFriction | None) -> JointFriction:
     if isinstance(friction, JointFriction):
         return friction
@@ -136,6 +219,8 @@ class PandaSim(OwnsClient):
     solver_iterations : int
         Constraint-solver iterations per step (dry friction on 7 coupled joints
         needs at least 5).
+    faults : Faults, optional
+        Faults to inject (:class:`Faults`); what they did is in ``fault_log``.
 
     Examples
     --------
@@ -150,13 +235,17 @@ class PandaSim(OwnsClient):
                  friction: str | JointFriction | None = None, seed: int | None = None,
                  joint_noise_std: float = 0.0, velocity_noise_std: float = 0.0,
                  camera: CameraConfig | None = None, table: bool = True,
-                 solver_iterations: int = 50):
+                 solver_iterations: int = 50, faults: Faults | None = None):
         self.dt = as_positive(dt, "dt", upper=0.01)
         self.friction = _as_friction(friction)
         self.joint_noise_std = as_positive(joint_noise_std, "joint_noise_std", 1.0, True)
         self.velocity_noise_std = as_positive(velocity_noise_std, "velocity_noise_std", 10.0,
                                               True)
         self.camera = camera or CameraConfig()
+        self.faults = faults or Faults()
+        if not isinstance(self.faults, Faults):
+            raise ValueError(f"faults must be a pandalab.sim.Faults, got {type(faults).__name__}")
+        self.fault_log = FaultLog()
         self.rng = np.random.default_rng(seed)
         self.limits = robot.joint_limits()
         self._client = p.connect(p.GUI if gui else p.DIRECT)
@@ -263,11 +352,28 @@ class PandaSim(OwnsClient):
         states = p.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
         return float(np.mean([s[0] for s in states]))
 
-    def read_joints(self) -> JointReading:
-        """Encoder readings: true state plus seeded Gaussian noise."""
+    def read_joints(self) -> JointReading | None:
+        """Encoder readings: true state plus seeded Gaussian noise.
+
+        None when :class:`Faults` drops the reading; with ``reading_spikes`` one
+        joint of a reading may be off by ``spike_size``.
+        """
         q, dq = self._read_state()
-        return JointReading(q + self.rng.normal(0.0, self.joint_noise_std, 7),
-                            dq + self.rng.normal(0.0, self.velocity_noise_std, 7))
+        reading = JointReading(q + self.rng.normal(0.0, self.joint_noise_std, 7),
+                               dq + self.rng.normal(0.0, self.velocity_noise_std, 7))
+        return self._faulty_reading(reading) if self.faults.any else reading
+
+    def _faulty_reading(self, reading: JointReading) -> JointReading | None:
+        faults, log = self.faults, self.fault_log
+        if self.rng.random() < faults.reading_dropout:
+            log.readings_dropped += 1
+            return None
+        if self.rng.random() < faults.reading_spikes:
+            log.readings_spiked += 1
+            q = reading.q.copy()
+            q[self.rng.integers(7)] += faults.spike_size * self.rng.choice((-1.0, 1.0))
+            return JointReading(q, reading.dq)
+        return reading
 
     # -- stepping -----------------------------------------------------------
     def step(self, tau: np.ndarray) -> None:
@@ -281,7 +387,8 @@ class PandaSim(OwnsClient):
             added by the world, not counted in the command.
         """
         c = self.client
-        tau = np.clip(as_vector(tau, "tau", 7), -self.limits.tau_max, self.limits.tau_max)
+        tau_max = self.limits.tau_max * self.faults.torque_scale
+        tau = np.clip(as_vector(tau, "tau", 7), -tau_max, tau_max)
         self.tau_commanded = tau
         applied = tau
         if self.friction.kind == "viscous":
@@ -291,6 +398,26 @@ class PandaSim(OwnsClient):
         p.stepSimulation(physicsClientId=c)
         self.t += self.dt
         self._state = None
+        if self._objects and (self.faults.mass_change or self.faults.slip_after is not None):
+            self._object_events()
+
+    def _object_events(self) -> None:
+        """Mass change and slip, timed from the last object's lift-off."""
+        faults, log, body = self.faults, self.fault_log, self._objects[-1]
+        if log.lift_off_time is None:
+            if self.object_pose(body)[0][2] > self._object_start_z + LIFT_OFF_HEIGHT:
+                log.lift_off_time = self.t
+            return
+        since = self.t - log.lift_off_time
+        if faults.mass_change and log.mass_changed_at is None and since >= faults.mass_change[0]:
+            p.changeDynamics(body, -1, mass=float(faults.mass_change[1]),
+                             physicsClientId=self.client)
+            log.mass_changed_at = self.t
+        if (faults.slip_after is not None and log.slipped_at is None
+                and since >= faults.slip_after):
+            self._finger_force = WEAK_GRIP / 2
+            self._drive_fingers()
+            log.slipped_at = self.t
 
     # -- gripper ------------------------------------------------------------
     def _drive_fingers(self) -> None:
@@ -371,6 +498,7 @@ class PandaSim(OwnsClient):
                          lateralFriction=as_positive(lateral_friction, "lateral_friction", 5.0),
                          linearDamping=0.0, angularDamping=0.0, physicsClientId=self.client)
         self._objects.append(body)
+        self._object_start_z = float(as_vector(position, "position", 3)[2])
         return body
 
     def add_obstacle(self, position: np.ndarray, size: tuple[float, float, float],
@@ -397,8 +525,34 @@ class PandaSim(OwnsClient):
         """True pose of the camera's optical frame in the world, (4, 4)."""
         return self.link_pose(HAND_LINK) @ robot.T_HAND_CAMERA
 
-    def camera_image(self) -> CameraImage:
-        """Render the eye-in-hand camera (TinyRenderer) and add the configured noise."""
+    def camera_image(self) -> CameraImage | None:
+        """Render the eye-in-hand camera (TinyRenderer) and add the configured noise.
+
+        None when :class:`Faults` loses the frame; inside ``Faults.occlusion`` the
+        objects are not in the picture.
+        """
+        if self.faults.any and self.rng.random() < self.faults.frame_dropout:
+            self.fault_log.frames_dropped += 1
+            return None
+        occluded = (self.faults.occlusion is not None
+                    and self.faults.occlusion[0] <= self.t < self.faults.occlusion[1])
+        if not occluded:
+            return self._render()
+        self.fault_log.frames_occluded += 1
+        # Out of the picture for this one render, then back exactly as they were.
+        c = self.client
+        saved = [(body, p.getBasePositionAndOrientation(body, physicsClientId=c),
+                  p.getBaseVelocity(body, physicsClientId=c)) for body in self._objects]
+        for body, (_, quat), _ in saved:
+            p.resetBasePositionAndOrientation(body, [0.0, 0.0, -10.0], quat, physicsClientId=c)
+        try:
+            return self._render()
+        finally:
+            for body, (pos, quat), (lin, ang) in saved:
+                p.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=c)
+                p.resetBaseVelocity(body, lin, ang, physicsClientId=c)
+
+    def _render(self) -> CameraImage:
         cam = self.camera
         T = self.camera_pose()
         eye, forward, down = T[:3, 3], T[:3, 2], T[:3, 1]

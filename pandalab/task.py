@@ -36,7 +36,7 @@ from pandalab._checks import as_positive, as_vector
 from pandalab.dynamics import PandaModel
 from pandalab.errors import IKError, PlanningError
 from pandalab.estimation import JointFilter, LandmarkFilter
-from pandalab.sim import CameraConfig, PandaSim
+from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
 
 OBJECT_REGION_X = (0.40, 0.60)
 """Where the object may stand, x [m]."""
@@ -56,6 +56,9 @@ WALL_SIZE = (0.30, 0.04, 0.25)
 
 SEARCH_VIEWS = ((0.50, -0.20, 0.50), (0.42, -0.12, 0.55), (0.58, -0.28, 0.55))
 """Camera positions of the search, each looking straight down [m]."""
+SEARCH_ROUNDS = 2
+"""Times the search views are visited before the object is declared not found (a
+second round sees past a brief occlusion or lost frames)."""
 LOOK_AROUND = ((0.0, 0.0), (0.06, 0.0), (-0.06, 0.0), (0.0, 0.05), (0.0, -0.05))
 """Offsets of joints 1 and 2 [rad] around a view that saw the object: detections
 from several poses average the pose-dependent bias, not only the pixel noise."""
@@ -67,6 +70,14 @@ GRASP_DEPTH = OBJECT_SIZE[2] / 2
 the controller's payload model (a point mass at the grasp point) puts its mass."""
 CLEARANCE = 0.10
 """Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
+OUTLIER_GATE = 400.0
+"""Squared Mahalanobis distance above which the joint filter refuses a reading: 20
+sigma. The chi-square quantile (30 for a false alarm in 1e4) also refuses the good
+readings of a filter whose model is briefly off, as when a heavy object leaves
+the table before its mass is estimated; a 0.05 rad spike is at 50 sigma."""
+MAX_TRACKING_ERROR = 0.25
+"""Estimated tracking error [rad] at which a motion is given up (normal: < 0.01;
+lifting 3 kg before its mass is estimated sags the wrist by 0.1)."""
 IK_ATTEMPTS = 10
 """IK solutions tried (from the current pose, then from random ones) for a free one."""
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
@@ -107,6 +118,10 @@ class TaskOptions:
     object_friction : float
         Friction coefficient of the object's surfaces, part of the scene: a
         slippery object slips out of the grasp.
+    faults : pandalab.sim.Faults, optional
+        Faults injected into the simulated robot (dropped or spiking readings,
+        lost or occluded frames, a mass change or a slip after lift-off, weaker
+        motors); what they did is in ``PickPlaceResult.faults``.
     gui : bool
         Show PyBullet's window.
     """
@@ -123,6 +138,7 @@ class TaskOptions:
     planning_attempts: int = 3
     rated_payload: float = robot.RATED_PAYLOAD_KG
     object_friction: float = 1.0
+    faults: Faults | None = None
     gui: bool = False
 
     def __post_init__(self):
@@ -197,6 +213,12 @@ class PickPlaceResult:
     object_estimate_error_m : float or None
         Its distance from the true initial centre [m] (grading only).
     phases : dict of str to PhaseTiming
+    faults : FaultLog
+        What the injected faults did (all zero without faults).
+    readings_rejected : int
+        Joint readings the filter's outlier gate refused.
+    saturated_steps : int
+        Control periods in which some joint's command hit its torque limit.
     log : TaskLog
     """
 
@@ -209,6 +231,9 @@ class PickPlaceResult:
     object_estimate: np.ndarray | None
     object_estimate_error_m: float | None
     phases: dict[str, PhaseTiming]
+    faults: FaultLog
+    readings_rejected: int
+    saturated_steps: int
     log: TaskLog = field(repr=False)
 
     def replay_boxes(self) -> list[dict]:
@@ -260,7 +285,8 @@ class _PickAndPlace:
                               rgb_noise_std=options.rgb_noise_std)
         friction = None if options.friction == "none" else options.friction
         self.sim = PandaSim(gui=options.gui, friction=friction, seed=seed,
-                            joint_noise_std=options.joint_noise_std, camera=camera)
+                            joint_noise_std=options.joint_noise_std, camera=camera,
+                            faults=options.faults)
         self.sim.add_obstacle(WALL_CENTRE, WALL_SIZE, (0.6, 0.6, 0.65, 1.0))
         self.box = self.sim.add_object([*object_xy, OBJECT_SIZE[2] / 2], object_mass,
                                        size=OBJECT_SIZE, colour=OBJECT_COLOUR,
@@ -273,7 +299,9 @@ class _PickAndPlace:
             adapt=False, rest_speed=0.01,
             coulomb=robot.coulomb_friction_levels() if options.friction_compensation else None)
         self.joint_filter = JointFilter(
-            self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0, q0=self.sim.q,
+            self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0,
+            q0=control.first_reading(self.sim).q,
+            gate=OUTLIER_GATE,
             model=control.EstimatedPayloadModel(self.model, self.controller))
         self.checker = planning.CollisionChecker()
         self.checker.add_box(WALL_CENTRE, WALL_SIZE)
@@ -308,9 +336,13 @@ class _PickAndPlace:
     def _follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
         """Track ``traj``, then hold its end for ``hold`` seconds."""
         log = control.run(self.sim, self.controller, traj, duration=traj.duration + hold,
-                          joint_filter=self.joint_filter, record=self._record)
-        self.phases[PHASES[self.phase]].sim_s += log.t[-1] + self.sim.dt
-        self.logs.append((self.phase, log))
+                          joint_filter=self.joint_filter, record=self._record,
+                          max_error=MAX_TRACKING_ERROR)
+        if len(log.t):
+            self.phases[PHASES[self.phase]].sim_s += log.t[-1] + self.sim.dt
+            self.logs.append((self.phase, log))
+        if log.stopped:
+            raise _AbortError(f"{log.stopped} (the motors saturated or the arm hit something)")
 
     def _record(self) -> np.ndarray:
         position, quaternion = self.sim.object_pose(self.box)
@@ -322,7 +354,7 @@ class _PickAndPlace:
 
     def _q_reference(self) -> np.ndarray:
         """Where the last trajectory ended (the reference, not the noisy estimate)."""
-        return self.logs[-1][1].q_d[-1] if self.logs else self.sim.q
+        return self.logs[-1][1].q_d[-1] if self.logs else self.joint_filter.q
 
     def _move(self, path, speed: float | None = None) -> None:
         self._follow(trajectory.time_parameterize(path, scale=speed or self.options.speed))
@@ -369,12 +401,14 @@ class _PickAndPlace:
     # -- phases ---------------------------------------------------------------
     def search(self) -> None:
         self._enter("search")
-        for view in SEARCH_VIEWS:
-            q_view = self._ik(hand_down(view), "for a search view", frame="camera")
-            self._move(self._plan(q_view, "to a search view"))
-            if self._look_around(q_view):
-                return
-        raise _AbortError(f"object not found: no detection from {len(SEARCH_VIEWS)} search views")
+        for _ in range(SEARCH_ROUNDS):
+            for view in SEARCH_VIEWS:
+                q_view = self._ik(hand_down(view), "for a search view", frame="camera")
+                self._move(self._plan(q_view, "to a search view"))
+                if self._look_around(q_view):
+                    return
+        raise _AbortError(f"object not found: no detection from {len(SEARCH_VIEWS)} search "
+                          f"views, {SEARCH_ROUNDS} times each")
 
     def _look_around(self, q_view: np.ndarray) -> bool:
         landmark = None
@@ -385,7 +419,8 @@ class _PickAndPlace:
                 self._move([self._q_reference(), q])
             self._hold(0.1)
             image = self.sim.camera_image()
-            detection = perception.detect(image, OBJECT_COLOUR, nearest_face=TOP_FACE_BAND)
+            detection = None if image is None else perception.detect(
+                image, OBJECT_COLOUR, nearest_face=TOP_FACE_BAND)
             if detection is None:
                 if landmark is None:
                     return False              # nothing at the view's centre: next view
@@ -484,9 +519,12 @@ class _PickAndPlace:
             reason = f"the object ended {1e2 * placement_error:.1f} cm from the goal"
         estimate_error = (None if self.object_estimate is None
                           else float(np.linalg.norm(self.object_estimate - self.true_centre)))
+        tau_max = robot.joint_limits().tau_max * self.sim.faults.torque_scale
+        saturated = int(np.sum(np.any(np.abs(log.tau) >= tau_max - 1e-9, axis=1)))
         return PickPlaceResult(success, reason, placement_error, float(self.mass_estimate),
                                float(self.sim.t), wall_s, self.object_estimate, estimate_error,
-                               self.phases, log)
+                               self.phases, self.sim.fault_log, self.joint_filter.rejected,
+                               saturated, log)
 
     def _log(self) -> TaskLog:
         if not self.logs:

@@ -4,7 +4,7 @@ from scipy import stats
 
 from pandalab import kinematics, perception, robot
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.estimation import MAX_REJECTIONS, JointFilter, LandmarkFilter, gate_threshold
 from pandalab.sim import CameraConfig, PandaSim
 
 
@@ -101,3 +101,24 @@ def test_landmark_filter_ignores_missing_detections():
     assert not f.update(None, np.eye(3), np.eye(4))
     np.testing.assert_array_equal(f.P, before)
     assert f.n_updates == 0
+
+
+def test_the_gate_rejects_a_spike_and_keeps_good_readings():
+    rng = np.random.default_rng(0)
+    f = JointFilter(1e-3, sigma_q=1e-3, gate=gate_threshold())
+    for _ in range(200):                       # settle on noisy readings of a still arm
+        f.predict(np.zeros(7))
+        assert f.update(robot.Q_READY + rng.normal(0, 1e-3, 7))
+    before = f.q
+    spike = robot.Q_READY + rng.normal(0, 1e-3, 7)
+    spike[3] += 0.05
+    f.predict(np.zeros(7))
+    assert not f.update(spike) and f.rejected == 1
+    np.testing.assert_allclose(f.q, before, atol=1e-4)    # only the prediction moved it
+
+
+def test_the_gate_gives_way_after_too_many_rejections():
+    f = JointFilter(1e-3, sigma_q=1e-3, gate=gate_threshold())
+    moved = robot.Q_READY + 0.05               # the arm really is elsewhere
+    accepted = [f.update(moved) for _ in range(MAX_REJECTIONS + 1)]
+    assert accepted[:MAX_REJECTIONS] == [False] * MAX_REJECTIONS and accepted[-1]

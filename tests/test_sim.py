@@ -10,7 +10,7 @@ from conftest import random_configurations
 from pandalab import SimulationClosedError, robot
 from pandalab.dynamics import PandaModel
 from pandalab.friction import JointFriction
-from pandalab.sim import GRASP_LINK, HAND_LINK, CameraConfig, PandaSim
+from pandalab.sim import GRASP_LINK, HAND_LINK, CameraConfig, Faults, PandaSim
 
 
 @pytest.fixture(scope="module")
@@ -300,3 +300,50 @@ def test_set_payload_is_a_point_mass_at_the_grasp_point():
         assert sim.payload_mass == 1.5
         with pytest.raises(ValueError, match="mass = 3.5"):
             sim.set_payload(3.5)
+
+
+def test_faults_drop_and_spike_readings_and_lose_frames_repeatably():
+    def run(seed):
+        faults = Faults(reading_dropout=0.3, reading_spikes=0.2, frame_dropout=0.5)
+        with PandaSim(seed=seed, faults=faults) as sim:
+            readings = [sim.read_joints() for _ in range(1000)]
+            frames = [sim.camera_image() is None for _ in range(10)]
+            return readings, frames, sim.fault_log
+    readings, frames, log = run(1)
+    dropped = sum(r is None for r in readings)
+    assert dropped == log.readings_dropped and 200 < dropped < 400
+    spiked = [r for r in readings if r is not None and np.abs(r.q - robot.Q_READY).max() > 0.04]
+    assert len(spiked) == log.readings_spiked > 100
+    assert sum(frames) == log.frames_dropped > 0
+    again = run(1)
+    assert [r is None for r in again[0]] == [r is None for r in readings] and again[1] == frames
+
+
+def test_an_occluded_object_is_not_in_the_picture_and_stays_put(model):
+    with PandaSim(faults=Faults(occlusion=(0.0, 0.05))) as sim:
+        box = sim.add_object([0.42, 0.06, 0.02], 0.3)
+        before = sim.object_pose(box)
+        hidden = sim.camera_image()
+        assert not np.any(hidden.segmentation == box)
+        np.testing.assert_array_equal(sim.object_pose(box)[0], before[0])
+        for _ in range(60):
+            sim.step(model.gravity(sim.q))
+        assert np.any(sim.camera_image().segmentation == box)
+        assert sim.fault_log.frames_occluded == 1
+
+
+def test_weak_motors_clip_the_command():
+    with PandaSim(faults=Faults(torque_scale=0.5)) as sim:
+        sim.step(np.full(7, 1000.0))
+        np.testing.assert_allclose(sim.tau_commanded, 0.5 * sim.limits.tau_max)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    (dict(reading_dropout=1.5), r"reading_dropout = 1.5 is outside \[0, 1.0\]"),
+    (dict(torque_scale=0.0), r"torque_scale = 0.0 is outside \(0, 1.0\]"),
+    (dict(occlusion=(2.0, 1.0)), "must be a window"),
+    (dict(mass_change=(0.5, -1.0)), "mass_change mass = -1.0"),
+])
+def test_bad_faults_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Faults(**kwargs)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pandalab import kinematics, planning, robot, task
+from pandalab.sim import Faults
 
 
 @pytest.mark.parametrize(("xy", "mass"), [((0.45, -0.15), 0.3), ((0.56, -0.27), 2.8)])
@@ -60,7 +61,7 @@ def test_an_object_out_of_sight_is_not_found(monkeypatch):
     monkeypatch.setattr(task, "SEARCH_VIEWS", ((0.5, 0.3, 0.5),))     # looks at the goal
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true")
     assert not result.success
-    assert result.reason == "object not found: no detection from 1 search views"
+    assert result.reason == "object not found: no detection from 1 search views, 2 times each"
     assert result.object_estimate is None and result.object_estimate_error_m is None
 
 
@@ -88,3 +89,46 @@ def test_a_planning_failure_is_retried_then_reported(monkeypatch):
 def test_bad_input_is_refused_before_anything_runs(args, kwargs, match):
     with pytest.raises(ValueError, match=match):
         task.pick_and_place(*args, **kwargs)
+
+
+# -- faults (pandalab.sim.Faults) -----------------------------------------------
+
+def test_dropped_and_spiking_readings_are_bridged_and_gated():
+    faults = Faults(reading_dropout=0.1, reading_spikes=0.01)
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", faults=faults)
+    assert result.success, result.reason
+    assert result.faults.readings_dropped > 500 and result.faults.readings_spiked > 50
+    assert result.readings_rejected >= result.faults.readings_spiked
+    assert result.placement_error_m < 0.005
+    assert abs(result.mass_estimate_kg - 1.0) < 0.05
+
+
+def test_a_brief_occlusion_is_outlasted_by_the_search():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(occlusion=(0.0, 2.0)))
+    assert result.success, result.reason
+    assert result.faults.frames_occluded >= 1
+
+
+def test_the_estimate_follows_a_mass_change_in_the_hand():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(mass_change=(0.5, 2.0)))
+    assert result.success, result.reason
+    assert result.faults.mass_changed_at is not None
+    assert abs(result.mass_estimate_kg - 2.0) < 0.1
+
+
+def test_a_failing_grip_is_reported_as_a_slip():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(slip_after=1.0))
+    assert not result.success and "slipped out of the grasp" in result.reason
+    assert result.faults.slipped_at is not None
+
+
+def test_weak_motors_end_the_run_with_tracking_lost():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(torque_scale=0.3))
+    assert not result.success and result.reason.startswith("tracking lost")
+    assert result.saturated_steps > 0
+    limits = robot.joint_limits()
+    assert np.all((result.log.q >= limits.q_min - 0.05) & (result.log.q <= limits.q_max + 0.05))
