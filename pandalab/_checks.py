@@ -27,6 +27,24 @@ def as_vector(x, name: str, n: int) -> np.ndarray:
     return arr
 
 
+RATE_BOUND = 1e6
+"""Largest magnitude accepted for a joint velocity [rad/s], acceleration [rad/s^2] or
+torque [N m] by the model queries: far beyond any motion of the arm (its limits are
+2.6 rad/s, 20 rad/s^2 and 87 N m), small enough that no product of them overflows."""
+
+
+def as_bounded_vector(x, name: str, n: int, bound: float = RATE_BOUND,
+                      unit: str = "") -> np.ndarray:
+    """:func:`as_vector` with every ``|x[i]| <= bound``, or ValueError naming the entry."""
+    # Fast path as in as_vector: x @ x <= bound^2 implies finite and inside the bound.
+    if (isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64
+            and x @ x <= bound * bound):
+        return x
+    arr = as_vector(x, name, n)
+    limit = np.full(n, float(bound))
+    return check_within(arr, -limit, limit, name, unit)
+
+
 def check_within(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str,
                  unit: str, tol: float = 0.0) -> np.ndarray:
     """Raise ValueError naming the first element of ``x`` outside ``[lower, upper]``."""
@@ -56,8 +74,39 @@ def as_joint_vector(x, name: str, lower: np.ndarray, upper: np.ndarray, unit: st
     return check_within(as_vector(x, name, len(lower)), lower, upper, name, unit, tol)
 
 
-def as_count(n, name: str, minimum: int) -> int:
-    """Return ``n`` as an int >= ``minimum`` or raise ValueError (bools are refused)."""
+def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:
+    """Return ``n`` as an int in [minimum, maximum] or raise ValueError (bools are refused)."""
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {n!r}")
+    if maximum is not None and n > maximum:
+        raise ValueError(f"{name} must be an integer <= {maximum}, got {n!r}")
     return int(n)
+
+
+def as_seed(seed, name: str = "seed") -> int:
+    """Return ``seed`` as a non-negative int (numpy's seeds) or raise ValueError."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def as_rng(rng, name: str = "rng", default: int | None = None) -> np.random.Generator:
+    """A :class:`numpy.random.Generator` as it is, or a new one from a seed, or ValueError.
+
+    ``None`` takes ``default`` as the seed (``None``: fresh entropy, not reproducible).
+    """
+    if isinstance(rng, np.random.Generator):
+        return rng
+    seed = default if rng is None else rng
+    return np.random.default_rng(None if seed is None else as_seed(seed, name))
+
+
+def check_finite_result(x: np.ndarray, what: str, inputs: str) -> np.ndarray:
+    """Raise ValueError when a computed ``x`` overflowed: the ``inputs`` were too large.
+
+    For the finite but huge arguments (say 1e200) that pass :func:`as_vector` and
+    whose products overflow: no public function returns inf or NaN.
+    """
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{what} is not finite: {inputs} too large")
+    return x

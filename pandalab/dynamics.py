@@ -35,7 +35,7 @@ import numpy as np
 import pybullet as p
 
 from pandalab import robot
-from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._checks import RATE_BOUND, as_bounded_vector, as_joint_vector, as_positive
 from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 
@@ -47,6 +47,11 @@ estimated states overshoot the limits by noise and by Bullet's soft limit
 constraints; the model's geometry stays valid there."""
 
 
+def _rate(x, name: str) -> np.ndarray:
+    """A velocity, acceleration or torque (7,), each entry within +-RATE_BOUND."""
+    return as_bounded_vector(x, name, N, RATE_BOUND)
+
+
 class PandaModel(OwnsClient):
     r"""Rigid-body dynamics of the Panda with its identified inertials.
 
@@ -56,6 +61,12 @@ class PandaModel(OwnsClient):
         A point mass at the grasp point [kg], in [0, 3] (the rated payload).
     finger_opening : float
         Opening of each finger [m]; the fingers are locked at it.
+
+    Notes
+    -----
+    Queries accept ``q`` within the joint limits (give or take :data:`Q_TOLERANCE`)
+    and velocities, accelerations and torques of magnitude up to
+    :data:`pandalab._checks.RATE_BOUND`; anything else raises ValueError.
 
     Examples
     --------
@@ -134,7 +145,7 @@ class PandaModel(OwnsClient):
 
     def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Velocity torque :math:`c = C(q, \dot q)\dot q` [N m], shape (7,): one query."""
-        q, dq = self._q(q), as_vector(dq, "dq", N)
+        q, dq = self._q(q), _rate(dq, "dq")
         return self._id(q, dq, np.zeros(N)) - self._id(q, np.zeros(N), np.zeros(N))
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
@@ -161,7 +172,7 @@ class PandaModel(OwnsClient):
         The Christoffel choice: :math:`\dot M - 2C` is skew-symmetric and
         :math:`C \dot q` equals the velocity terms of the inverse dynamics.
         """
-        dq = as_vector(dq, "dq", N)
+        dq = _rate(dq, "dq")
         return self.christoffel(q) @ dq
 
     def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
@@ -186,8 +197,8 @@ class PandaModel(OwnsClient):
             [N m].
         """
         q = self._q(q)
-        dq, dq_r = as_vector(dq, "dq", N), as_vector(dq_r, "dq_r", N)
-        return self._reference_torque(q, dq, dq_r, as_vector(ddq_r, "ddq_r", N), self._body)
+        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
+        return self._reference_torque(q, dq, dq_r, _rate(ddq_r, "ddq_r"), self._body)
 
     def _reference_torque(self, q, dq, dq_r, ddq_r, body: int) -> np.ndarray:
         zero = np.zeros(N)
@@ -210,8 +221,8 @@ class PandaModel(OwnsClient):
         Parameters are as for :meth:`reference_torque`; returns shape (7,).
         """
         q = self._q(q)
-        dq, dq_r = as_vector(dq, "dq", N), as_vector(dq_r, "dq_r", N)
-        ddq_r = as_vector(ddq_r, "ddq_r", N)
+        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
+        ddq_r = _rate(ddq_r, "ddq_r")
         if self._unit_body is None:
             self._unit_body = self._load(self.payload_mass + 1.0)
         return (self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body)
@@ -233,7 +244,7 @@ class PandaModel(OwnsClient):
         b_1 : ndarray, shape (7,)
             [N m/kg].
         """
-        q, dq = self._q(q), as_vector(dq, "dq", N)
+        q, dq = self._q(q), _rate(dq, "dq")
         if self._unit_body is None:
             self._unit_body = self._load(self.payload_mass + 1.0)
         zero = np.zeros(N)
@@ -246,10 +257,10 @@ class PandaModel(OwnsClient):
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
         q = self._q(q)
-        return self._id(q, as_vector(dq, "dq", N), as_vector(ddq, "ddq", N))
+        return self._id(q, _rate(dq, "dq"), _rate(ddq, "ddq"))
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         r"""Acceleration under a torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2]."""
-        q, dq, tau = self._q(q), as_vector(dq, "dq", N), as_vector(tau, "tau", N)
+        q, dq, tau = self._q(q), _rate(dq, "dq"), _rate(tau, "tau")
         bias = self._id(q, dq, np.zeros(N))
         return np.linalg.solve(self.mass_matrix(q), tau - bias)

@@ -38,7 +38,14 @@ import numpy as np
 from scipy.linalg import lapack
 
 from pandalab import robot
-from pandalab._checks import as_count, as_joint_vector, as_positive, as_vector
+from pandalab._checks import (
+    as_bounded_vector,
+    as_count,
+    as_joint_vector,
+    as_positive,
+    as_rng,
+    as_vector,
+)
 from pandalab.errors import IKError
 
 # --------------------------------------------------------------------------- #
@@ -310,7 +317,8 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     Parameters
     ----------
     q, dq : array_like, shape (7,)
-        Joint angles [rad] and velocities [rad/s].
+        Joint angles [rad] and velocities [rad/s], each ``|dq[j]| <=``
+        :data:`pandalab._checks.RATE_BOUND`.
     frame : str
         One of ``FRAMES`` (default ``"grasp"``).
 
@@ -320,7 +328,7 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
         Linear rows first ([m/(rad s)]), then angular rows ([1/s]).
     """
     q = _check_q(q)
-    dq = as_vector(dq, "dq", robot.N_JOINTS)
+    dq = as_bounded_vector(dq, "dq", robot.N_JOINTS, unit="rad/s")
     return _jacobian_pair(_chain(q), _frame_index(frame), dq)[1]
 
 
@@ -335,7 +343,7 @@ def jacobian_and_derivative(q, dq, frame: str = "grasp") -> tuple[np.ndarray, np
     J, dJ : numpy.ndarray, shape (6, 7) each
     """
     q = _check_q(q)
-    dq = as_vector(dq, "dq", robot.N_JOINTS)
+    dq = as_bounded_vector(dq, "dq", robot.N_JOINTS, unit="rad/s")
     return _jacobian_pair(_chain(q), _frame_index(frame), dq)
 
 
@@ -681,9 +689,9 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
         Source of the restart configurations.  The default is the fixed seed 0, so
         that ``ik`` is a deterministic function of its arguments.
     max_restarts : int
-        Random restarts after the descent from ``q0``.
+        Random restarts after the descent from ``q0``, in [0, 10000].
     max_iterations : int
-        Iterations per descent.
+        Iterations per descent, in [1, 100000].
     tol_position, tol_orientation : float
         Success when :math:`\|e_p\| \le` ``tol_position`` [m] and
         :math:`\|e_\omega\| \le` ``tol_orientation`` [rad].
@@ -730,9 +738,9 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
     tols = (as_positive(tol_position, "tol_position"),
             as_positive(tol_orientation, "tol_orientation"))
     posture_gain = as_positive(posture_gain, "posture_gain", upper=1.0, allow_zero=True)
-    max_restarts = as_count(max_restarts, "max_restarts", minimum=0)
-    max_iterations = as_count(max_iterations, "max_iterations", minimum=1)
-    rng = np.random.default_rng(0 if rng is None else rng)
+    max_restarts = as_count(max_restarts, "max_restarts", minimum=0, maximum=10_000)
+    max_iterations = as_count(max_iterations, "max_iterations", minimum=1, maximum=100_000)
+    rng = as_rng(rng, default=0)
 
     best_q, best_e = q, None
     for attempt in range(max_restarts + 1):

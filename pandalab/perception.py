@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from pandalab._checks import as_vector
+from pandalab._checks import as_count, as_positive, as_vector
+from pandalab.kinematics import check_pose
 from pandalab.sim import CameraImage
 
 
@@ -71,7 +72,16 @@ def colour_mask(rgb: np.ndarray, colour, tolerance: float = 0.08,
     min_brightness : float
         Darker pixels (mean of the channels, 0-255) carry no colour and are skipped.
     """
-    target = chromaticity(as_vector(np.asarray(colour, dtype=float)[:3], "colour", 3))
+    colour = np.asarray(colour, dtype=float)
+    if colour.shape not in ((3,), (4,)):
+        raise ValueError(f"colour must have shape (3,) or (4,), got {colour.shape}")
+    colour = as_vector(colour[:3], "colour", 3)
+    if np.any((colour < 0) | (colour > 1)) or colour.sum() == 0:
+        raise ValueError(f"colour must be RGB(A) in [0, 1] and not black, got {colour}")
+    rgb = _as_image(rgb, "rgb", 3)
+    tolerance = as_positive(tolerance, "tolerance", 2.0)
+    min_brightness = as_positive(min_brightness, "min_brightness", 255.0, allow_zero=True)
+    target = chromaticity(colour)
     distance = np.linalg.norm(chromaticity(rgb) - target, axis=-1)
     return (distance < tolerance) & (np.asarray(rgb, dtype=float).mean(axis=-1) > min_brightness)
 
@@ -89,11 +99,15 @@ def detect(image: CameraImage, colour, *, tolerance: float = 0.08,
     face: the sides a camera off the object's axis also sees would pull the
     centroid towards them (1.7-3.6 mm for the 4 cm box of the perception chapter).
     """
-    if min_pixels < 1:
-        raise ValueError(f"min_pixels = {min_pixels} must be >= 1")
-    if nearest_face is not None and not (np.isfinite(nearest_face) and nearest_face > 0):
-        raise ValueError(f"nearest_face = {nearest_face} must be a positive depth [m]")
+    if not isinstance(image, CameraImage):
+        raise ValueError(f"image must be a CameraImage, got {type(image).__name__}")
+    min_pixels = as_count(min_pixels, "min_pixels", 1)
+    if nearest_face is not None:
+        nearest_face = as_positive(nearest_face, "nearest_face", 10.0)
     mask = colour_mask(image.rgb, colour, tolerance)
+    if np.shape(image.depth) != mask.shape:
+        raise ValueError(f"image.depth must have shape {mask.shape} (that of image.rgb), "
+                         f"got {np.shape(image.depth)}")
     labels, n = ndimage.label(mask)
     if n == 0:
         return None
@@ -107,17 +121,56 @@ def detect(image: CameraImage, colour, *, tolerance: float = 0.08,
         blob &= depths <= np.percentile(image.depth[blob], 10) + nearest_face
     rows, cols = np.nonzero(blob)
     depth = float(np.median(image.depth[rows, cols]))
+    if not (np.isfinite(depth) and depth > 0):    # a blob on invalid depth pixels
+        return None
     return Detection(float(cols.mean() + 0.5), float(rows.mean() + 0.5), depth, int(blob.sum()),
                      blob)
 
 
-def project(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
-    """The measurement ``(u, v, depth)`` a world point would give, shape (3,)."""
+def _as_image(x, name: str, channels: int | None) -> np.ndarray:
+    """An (H, W) or (H, W, channels) finite image with H, W >= 1, or ValueError."""
+    arr = np.asarray(x, dtype=float)
+    shape = "(H, W)" if channels is None else f"(H, W, {channels})"
+    ndim = 2 if channels is None else 3
+    if arr.ndim != ndim or 0 in arr.shape or (channels is not None and arr.shape[2] != channels):
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} has entries that are not finite")
+    return arr
+
+
+def _as_intrinsics(K) -> np.ndarray:
+    """A pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, or ValueError."""
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"K has entries that are not finite: {K.tolist()}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0) or np.any(K[2] != (0.0, 0.0, 1.0)):
+        raise ValueError(f"K must have fx = K[0, 0] > 0, fy = K[1, 1] > 0 and the last row "
+                         f"[0, 0, 1], got {K.tolist()}")
+    return K
+
+
+def _camera_point(p_world, K, T_world_camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated K and camera pose, and the point in the camera frame (in front of it)."""
     p = as_vector(p_world, "p_world", 3)
-    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    x, y, z = R.T @ (p - t)
-    if z <= 0:
-        raise ValueError(f"p_world is behind the camera (depth {z:.3f} m)")
+    K = _as_intrinsics(K)
+    T = check_pose(T_world_camera, "T_world_camera")
+    p_cam = T[:3, :3].T @ (p - T[:3, 3])
+    # z > 0, and not so small that u = fx x / z overflows.
+    if not p_cam[2] > 1e-9 * max(1.0, abs(p_cam[0]), abs(p_cam[1])):
+        raise ValueError(f"p_world is behind the camera (depth {p_cam[2]:.3g} m)")
+    return K, T, p_cam
+
+
+def project(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
+    """The measurement ``(u, v, depth)`` a world point would give, shape (3,).
+
+    Raises ValueError for a point behind the camera, and for a ``K`` or
+    ``T_world_camera`` that is not an intrinsics matrix or a rigid pose.
+    """
+    K, _, (x, y, z) = _camera_point(p_world, K, T_world_camera)
     return np.array([K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2], z])
 
 
@@ -128,9 +181,8 @@ def project_jacobian(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.n
               \begin{bmatrix} f_x/z & 0 & -f_x x/z^2 \\ 0 & f_y/z & -f_y y/z^2 \\
               0 & 0 & 1 \end{bmatrix} R_{WC}^\top
     """
-    p = as_vector(p_world, "p_world", 3)
-    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
-    x, y, z = R.T @ (p - t)
+    K, T, (x, y, z) = _camera_point(p_world, K, T_world_camera)
+    R = T[:3, :3]
     fx, fy = K[0, 0], K[1, 1]
     d_cam = np.array([[fx / z, 0.0, -fx * x / z**2],
                       [0.0, fy / z, -fy * y / z**2],
@@ -141,7 +193,9 @@ def project_jacobian(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.n
 def back_project(u: float, v: float, depth: float, K: np.ndarray,
                  T_world_camera: np.ndarray) -> np.ndarray:
     """World point seen at pixel ``(u, v)`` with metric ``depth``, shape (3,)."""
-    if not np.isfinite(depth) or depth <= 0:
-        raise ValueError(f"depth = {depth} must be a positive number of metres")
+    u, v = as_vector([u, v], "(u, v)", 2)
+    depth = as_positive(depth, "depth", 1e3)
+    K = _as_intrinsics(K)
+    T_world_camera = check_pose(T_world_camera, "T_world_camera")
     p_cam = np.array([depth * (u - K[0, 2]) / K[0, 0], depth * (v - K[1, 2]) / K[1, 1], depth])
     return T_world_camera[:3, :3] @ p_cam + T_world_camera[:3, 3]

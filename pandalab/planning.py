@@ -51,14 +51,28 @@ import numpy as np
 import pybullet as p
 
 from pandalab import kinematics, robot, sim
-from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._checks import (
+    as_count,
+    as_joint_vector,
+    as_positive,
+    as_rng,
+    as_vector,
+    check_finite_result,
+)
 from pandalab._lifetime import OwnsClient
-from pandalab.errors import PlanningError
+from pandalab.errors import PlanningError, SimulationClosedError
 
 DEFAULT_MARGIN = 0.01
 """Clearance a free configuration keeps between any two checked bodies [m]."""
 DEFAULT_RESOLUTION = 0.005
 """Largest joint-space distance between two checks along an edge [rad] (L2 norm)."""
+MAX_EDGE_CHECKS = 100_000
+"""Most checks one edge may take: the diagonal of the joint ranges (about 10 rad) at
+0.0001 rad. An edge that needs more is refused (ValueError) before any check: its
+ends or its resolution are not what the caller meant."""
+WORLD_EXTENT = 100.0
+"""Largest coordinate of a box centre and largest box edge accepted [m]: Bullet's
+collision queries work in single precision and answer wrongly far beyond it."""
 
 ARM_LINKS = tuple(range(robot.N_JOINTS))
 """PyBullet link indices of ``panda_link1`` .. ``panda_link7``."""
@@ -285,7 +299,7 @@ class CollisionChecker(OwnsClient):
     def client(self) -> int:
         """The checker's own PyBullet client id."""
         if self._client is None:
-            raise RuntimeError("this CollisionChecker is closed; create a new one")
+            raise SimulationClosedError("this CollisionChecker is closed; create a new one")
         return self._client
 
     @property
@@ -312,14 +326,14 @@ class CollisionChecker(OwnsClient):
             Orientation ``(x, y, z, w)``; default: aligned with the world axes.
         """
         size = as_vector(size, "size", 3)
-        if np.any(size <= 0):
-            raise ValueError(f"size must have positive edges [m], got {size}")
+        if np.any(size <= 0) or np.any(size > WORLD_EXTENT):
+            raise ValueError(f"size must have edges in (0, {WORLD_EXTENT}] m, got {size}")
+        position = _world_point(position, "position")
         orn = [0.0, 0.0, 0.0, 1.0] if quaternion is None else _unit_quaternion(quaternion)
         c = self.client
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=(size / 2).tolist(),
                                        physicsClientId=c)
-        box = p.createMultiBody(0.0, shape, -1, as_vector(position, "position", 3).tolist(),
-                                orn, physicsClientId=c)
+        box = p.createMultiBody(0.0, shape, -1, position.tolist(), orn, physicsClientId=c)
         self._boxes[box] = size.copy()
         self._scene_cache = None
         return box
@@ -348,13 +362,9 @@ class CollisionChecker(OwnsClient):
             Pose of the box in the ``panda_hand`` frame [m].
         """
         self._check_box(box_id)
-        T = np.asarray(T_hand_box, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise ValueError(f"T_hand_box must be a finite (4, 4) pose, got shape {T.shape}")
-        R = T[:3, :3]
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
-            raise ValueError("T_hand_box[:3, :3] must be a rotation matrix")
-        quat = _matrix_to_quaternion(R)
+        T = kinematics.check_pose(T_hand_box, "T_hand_box")
+        _world_point(T[:3, 3], "T_hand_box[:3, 3]")
+        quat = _matrix_to_quaternion(T[:3, :3])
         self._held[box_id] = (T[:3, 3].tolist(), quat)
         self._scene_cache = None
 
@@ -363,12 +373,13 @@ class CollisionChecker(OwnsClient):
         if box_id not in self._held:
             raise ValueError(f"box {box_id} is not held; held boxes: {sorted(self._held)}")
         orn = [0.0, 0.0, 0.0, 1.0] if quaternion is None else _unit_quaternion(quaternion)
-        p.resetBasePositionAndOrientation(box_id, as_vector(position, "position", 3).tolist(),
+        p.resetBasePositionAndOrientation(box_id, _world_point(position, "position").tolist(),
                                           orn, physicsClientId=self.client)
         del self._held[box_id]
         self._scene_cache = None
 
     def _check_box(self, box_id: int) -> None:
+        _ = self.client    # raises once closed
         if box_id not in self._boxes:
             raise ValueError(f"box_id = {box_id} is not a box of this checker; "
                              f"boxes: {sorted(self._boxes)}")
@@ -439,8 +450,8 @@ class CollisionChecker(OwnsClient):
         q = as_vector(q, "q", robot.N_JOINTS)
         if (q < self.limits.q_min).any() or (q > self.limits.q_max).any():
             return False
+        c, m = self.client, self.margin   # raises once closed
         self._set_configuration(q)
-        c, m = self._client, self.margin
         for body_a, link_a, body_b, link_b in self._candidates(m):
             if p.getClosestPoints(body_a, body_b, m, link_a, link_b, physicsClientId=c):
                 return False
@@ -461,8 +472,8 @@ class CollisionChecker(OwnsClient):
         """
         q = as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad")
         max_distance = as_positive(max_distance, "max_distance", 1.0)
+        c, d_min = self.client, max_distance   # raises once closed
         self._set_configuration(q)
-        c, d_min = self._client, max_distance
         for body_a, link_a, body_b, link_b in self._candidates(max_distance):
             for point in p.getClosestPoints(body_a, body_b, max_distance, link_a, link_b,
                                             physicsClientId=c):
@@ -503,6 +514,16 @@ class CollisionChecker(OwnsClient):
             corners = _box_corners(self._boxes[box]) @ T_box[:3, :3].T + T_box[:3, 3]
             radius[-1] = max(radius[-1], np.max(np.linalg.norm(corners - T[6][:3, 3], axis=1)))
         return _point_speed_bound(radius)
+
+
+def _world_point(x, name: str) -> np.ndarray:
+    """A finite (3,) point with coordinates within +-WORLD_EXTENT [m], or ValueError."""
+    point = as_vector(x, name, 3)
+    if np.any(np.abs(point) > WORLD_EXTENT):
+        i = int(np.argmax(np.abs(point)))
+        raise ValueError(f"{name}[{i}] = {point[i]:.4g} m is outside "
+                         f"[{-WORLD_EXTENT}, {WORLD_EXTENT}]")
+    return point
 
 
 def _unit_quaternion(quaternion) -> list[float]:
@@ -550,10 +571,19 @@ def _bisection_fractions(n: int, include_start: bool) -> np.ndarray:
     return fractions
 
 
+def _check_count(length: float, resolution: float) -> int:
+    """Checks on an edge of ``length`` [rad] at ``resolution``: at most MAX_EDGE_CHECKS."""
+    if not length / resolution <= MAX_EDGE_CHECKS:      # also catches inf and NaN
+        raise ValueError(f"an edge of length {length:.4g} rad needs more than "
+                         f"{MAX_EDGE_CHECKS} checks at resolution = {resolution:.4g} rad: "
+                         f"check the ends (q_a, q_b) or coarsen the resolution")
+    return max(1, math.ceil(length / resolution))
+
+
 def _segment_free(q_a: np.ndarray, q_b: np.ndarray, is_free: IsFree, resolution: float,
                   include_start: bool) -> bool:
     delta = q_b - q_a
-    n = max(1, math.ceil(float(np.linalg.norm(delta)) / resolution))
+    n = _check_count(float(np.linalg.norm(delta)), resolution)
     Q = q_a + np.outer(_bisection_fractions(n, include_start), delta)
     Q[int(include_start)] = q_b   # the end exactly, not q_a + (q_b - q_a)
     for q in Q:
@@ -586,6 +616,12 @@ def edge_is_free(q_a, q_b, is_free: IsFree, resolution: float = DEFAULT_RESOLUTI
     resolution : float
         Largest joint-space distance :math:`\delta` between checks [rad], > 0.
 
+    Raises
+    ------
+    ValueError
+        Bad ends or resolution, or an edge that needs more than
+        :data:`MAX_EDGE_CHECKS` checks.
+
     Examples
     --------
     >>> outside = lambda q: bool(np.linalg.norm(q - 0.5) > 0.1)   # a ball of radius 0.1
@@ -594,6 +630,8 @@ def edge_is_free(q_a, q_b, is_free: IsFree, resolution: float = DEFAULT_RESOLUTI
     >>> edge_is_free(np.zeros(7), np.full(7, 0.3), outside)
     True
     """
+    if not callable(is_free):
+        raise TypeError(f"is_free must be callable, got {type(is_free).__name__}")
     q_a = as_vector(q_a, "q_a", robot.N_JOINTS)
     q_b = as_vector(q_b, "q_b", robot.N_JOINTS)
     resolution = as_positive(resolution, "resolution", 1.0)
@@ -638,9 +676,7 @@ class _Budget:
     """Stops a planner after ``max_iterations`` or ``time_budget_s`` [s]."""
 
     def __init__(self, max_iterations: int, time_budget_s: float):
-        if int(max_iterations) != max_iterations or max_iterations < 1:
-            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations}")
-        self.max_iterations = int(max_iterations)
+        self.max_iterations = as_count(max_iterations, "max_iterations", 1)
         self.deadline = time.perf_counter() + as_positive(time_budget_s, "time_budget_s")
 
     def exhausted(self, iteration: int) -> str | None:
@@ -713,10 +749,6 @@ def _check_step(step: float, resolution: float) -> tuple[float, float]:
     return as_positive(step, "step", 10.0), as_positive(resolution, "resolution", 1.0)
 
 
-def _as_rng(rng) -> np.random.Generator:
-    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-
-
 # --------------------------------------------------------------------------- #
 # Planners
 # --------------------------------------------------------------------------- #
@@ -776,7 +808,7 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
     step, resolution = _check_step(step, resolution)
     goal_bias = as_positive(goal_bias, "goal_bias", 1.0, allow_zero=True)
     q_start, q_goal = _check_query(q_start, q_goal, is_free)
-    rng, budget = _as_rng(rng), _Budget(max_iterations, time_budget_s)
+    rng, budget = as_rng(rng), _Budget(max_iterations, time_budget_s)
     lim = robot.joint_limits()
     tree = _Tree(q_start)
     closest = float(np.linalg.norm(q_goal - q_start))
@@ -855,7 +887,7 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
     """
     step, resolution = _check_step(step, resolution)
     q_start, q_goal = _check_query(q_start, q_goal, is_free)
-    rng, budget = _as_rng(rng), _Budget(max_iterations, time_budget_s)
+    rng, budget = as_rng(rng), _Budget(max_iterations, time_budget_s)
     lim = robot.joint_limits()
     tree_a, tree_b = _Tree(q_start), _Tree(q_goal)
     start_tree = tree_a
@@ -880,7 +912,10 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
 # --------------------------------------------------------------------------- #
 
 def _as_path(path: Sequence) -> np.ndarray:
-    Q = np.asarray(path, dtype=float)
+    try:
+        Q = np.asarray(path, dtype=float)
+    except (TypeError, ValueError) as error:    # ragged, or not numbers
+        raise ValueError(f"path must be an array of shape (N >= 2, 7): {error}") from None
     if Q.ndim != 2 or Q.shape[1] != robot.N_JOINTS or len(Q) < 2:
         raise ValueError(f"path must have shape (N >= 2, 7), got {Q.shape}")
     if not np.all(np.isfinite(Q)):
@@ -895,7 +930,8 @@ def path_length(path: Sequence) -> float:
     6.0
     """
     Q = _as_path(path)
-    return float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
+    length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
+    return float(check_finite_result(length, "the path length", "path entries"))
 
 
 def _point_at(Q: np.ndarray, s_cum: np.ndarray, s: float) -> tuple[int, np.ndarray]:
@@ -948,11 +984,11 @@ def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | N
         A path with the same first and last configurations, not longer.
     """
     Q = _as_path(path)
-    if int(iterations) != iterations or iterations < 0:
-        raise ValueError(f"iterations must be a non-negative integer, got {iterations}")
+    iterations = as_count(iterations, "iterations", 0)
     resolution = as_positive(resolution, "resolution", 1.0)
-    rng = _as_rng(rng)
-    for _ in range(int(iterations)):
+    _check_count(path_length(Q), resolution)
+    rng = as_rng(rng)
+    for _ in range(iterations):
         s_cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))])
         s1, s2 = np.sort(rng.uniform(0.0, s_cum[-1], size=2))
         k1, q1 = _point_at(Q, s_cum, s1)

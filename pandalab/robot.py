@@ -30,7 +30,6 @@ from __future__ import annotations
 import csv
 import functools
 import hashlib
-import os
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -210,15 +209,25 @@ def urdf_text() -> str:
 
 @functools.cache
 def urdf_path() -> Path:
-    """Path of the generated URDF (written once, atomically, per content hash)."""
+    """Path of the generated URDF (written once, atomically, per content hash).
+
+    A file already there is used only if its content is what would be written (a
+    file damaged since, e.g. truncated by a full disk, is written again).
+    """
+    from pandalab._lifetime import write_atomic  # pybullet only when a URDF is needed
+
     text = urdf_text()
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     folder = Path(tempfile.gettempdir()) / f"pandalab-urdf-{digest}"
     path = folder / "panda.urdf"
-    if not path.exists():
+    if not _has_content(path, text):
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        write_atomic(path, text)
     return path
+
+
+def _has_content(path: Path, text: str) -> bool:
+    try:
+        return path.read_text(encoding="utf-8") == text
+    except (OSError, UnicodeDecodeError):
+        return False

@@ -66,6 +66,9 @@ _SAMPLES_PER_SEGMENT = 32  # ... plus these per segment between its waypoints
 _DURATION_MARGIN = 1.01   # headroom for peaks between the samples
 _CARTESIAN_STEP = 0.005   # default spacing of cartesian_segment's points [m] ...
 _CARTESIAN_ANGLE_STEP = 0.05   # ... and [rad]
+MAX_CARTESIAN_POINTS = 2000
+"""Most points of :func:`cartesian_segment`: 10 m at the default 5 mm spacing, five times
+the Panda's reach. A goal that needs more is not one the arm can reach (ValueError)."""
 
 
 # --------------------------------------------------------------------------- #
@@ -310,7 +313,10 @@ class JointTrajectory:
 
 def _as_path(path) -> np.ndarray:
     """A finite (K, 7) path with K >= 2 inside the joint limits, or ValueError."""
-    P = np.array(path, dtype=float)
+    try:
+        P = np.array(path, dtype=float)
+    except (TypeError, ValueError) as error:    # ragged, or not numbers
+        raise ValueError(f"path must be an array of shape (K, 7): {error}") from None
     if P.ndim != 2 or P.shape[1] != robot.N_JOINTS or len(P) < 2:
         raise ValueError(f"path must have shape (K, 7) with K >= 2 waypoints, got {P.shape}")
     if not np.isfinite(P).all():
@@ -407,8 +413,8 @@ def cartesian_segment(q_start, T_goal, *, frame: str = "grasp", n_points: int | 
     frame : str
         One of ``kinematics.FRAMES`` (default ``"grasp"``).
     n_points : int, optional
-        Points including both ends, >= 2; default one per 5 mm or 0.05 rad of the
-        motion, whichever gives more.
+        Points including both ends, in [2, :data:`MAX_CARTESIAN_POINTS`]; default one
+        per 5 mm or 0.05 rad of the motion, whichever gives more.
     max_joint_step : float
         Largest accepted change of any joint between consecutive points [rad]; a
         larger one means that IK jumped branch (near a singularity or a limit).
@@ -424,6 +430,9 @@ def cartesian_segment(q_start, T_goal, *, frame: str = "grasp", n_points: int | 
     IKError
         A point is unreachable from the previous one (``residual`` as in
         :func:`kinematics.ik`), or the solution jumps by more than ``max_joint_step``.
+    ValueError
+        A bad argument, or a goal so far that the default ``n_points`` would exceed
+        :data:`MAX_CARTESIAN_POINTS`.
 
     Examples
     --------
@@ -452,8 +461,11 @@ def _interpolate_poses(T0: np.ndarray, T1: np.ndarray, n_points: int | None) -> 
     if n_points is None:
         steps = max(np.linalg.norm(dp) / _CARTESIAN_STEP,
                     np.linalg.norm(r) / _CARTESIAN_ANGLE_STEP)
+        if not steps < MAX_CARTESIAN_POINTS:            # also inf: a goal at 1e300 m
+            raise ValueError(f"T_goal is {np.linalg.norm(dp):.4g} m from the start pose: the "
+                             f"segment would need more than {MAX_CARTESIAN_POINTS} points")
         n_points = max(2, math.ceil(steps) + 1)
-    n_points = as_count(n_points, "n_points", minimum=2)
+    n_points = as_count(n_points, "n_points", minimum=2, maximum=MAX_CARTESIAN_POINTS)
     s = np.linspace(0.0, 1.0, n_points)
     T = np.tile(np.eye(4), (n_points, 1, 1))
     T[:, :3, :3] = Rotation.from_rotvec(s[:, None] * r).as_matrix() @ T0[:3, :3]

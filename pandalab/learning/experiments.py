@@ -70,7 +70,7 @@ from scipy.stats import qmc
 from tqdm.auto import tqdm
 
 from pandalab import kinematics, robot
-from pandalab._checks import as_positive, as_vector
+from pandalab._checks import as_positive, as_rng, as_seed, as_vector, check_finite_result
 from pandalab.dynamics import PandaModel
 from pandalab.friction import JointFriction
 from pandalab.learning.data import GravityDataset, MassDataset
@@ -201,14 +201,28 @@ class WindowStudy:
 
 
 # -- input checks ----------------------------------------------------------------
-def _as_count(value, name: str, low: int) -> int:
+# Upper ends of the counts of simulated steps: beyond them a run would take hours
+# (about 80 us a step), which is never what the caller meant.
+MAX_STEPS = 1_000_000
+"""Largest ``max_steps``, ``hold`` and probe ``window`` [steps] (1000 s simulated)."""
+
+
+def _as_count(value, name: str, low: int, high: int | None = None) -> int:
     try:
         ok = not isinstance(value, bool) and float(value).is_integer() and value >= low
     except (TypeError, ValueError):
         ok = False
     if not ok:
         raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if high is not None and value > high:
+        raise ValueError(f"{name} must be an integer <= {high}, got {value!r}")
     return int(value)
+
+
+def _as_gains(gains) -> PDGains:
+    if not isinstance(gains, PDGains):
+        raise ValueError(f"gains must be a PDGains, got {type(gains).__name__}")
+    return gains
 
 
 def _as_choice(value, name: str, choices: tuple[str, ...]) -> str:
@@ -288,7 +302,7 @@ def sample_targets(n: int, rng: np.random.Generator, margin: float = 0.1,
     margin = as_positive(margin, "margin", 0.5, allow_zero=True)
     min_height = as_positive(min_height, "min_height", 0.3, allow_zero=True)
     lo, span = _LIMITS.q_min + margin, _LIMITS.q_max - _LIMITS.q_min - 2 * margin
-    sampler = qmc.Halton(d=N, scramble=True, rng=rng)
+    sampler = qmc.Halton(d=N, scramble=True, rng=as_rng(rng))
     targets: list[np.ndarray] = []
     while len(targets) < n:
         for q in lo + sampler.random(n) * span:
@@ -377,8 +391,9 @@ def settle(sim: PandaSim, q_target: np.ndarray, gains: PDGains = DEFAULT_GAINS, 
     q_target = as_vector(q_target, "q_target", N)
     rest_tol = as_positive(rest_tol, "rest_tol", 1.0)
     jitter = as_positive(jitter, "jitter", 10.0, allow_zero=True)
-    hold, max_steps = _as_count(hold, "hold", 1), _as_count(max_steps, "max_steps", 1)
-    kp, kd = gains.kp, gains.kd
+    hold = _as_count(hold, "hold", 1, MAX_STEPS)
+    max_steps = _as_count(max_steps, "max_steps", 1, MAX_STEPS)
+    kp, kd = _as_gains(gains).kp, gains.kd
     # A joint without gains is not watched: its velocity follows from the others' by
     # the conservation of angular momentum about its axis (and its drift at the
     # integrator's 1e-7 rad/s changes no label).
@@ -461,17 +476,17 @@ def _inside_limits(q: np.ndarray) -> np.ndarray:
 
 def _seeds(seed: int) -> tuple[np.random.Generator, int]:
     """One generator for the targets and an independent seed for the sensor noise."""
-    targets, noise = np.random.SeedSequence(seed).spawn(2)
+    targets, noise = np.random.SeedSequence(as_seed(seed)).spawn(2)
     return np.random.default_rng(targets), int(noise.generate_state(1)[0])
 
 
 def _rest_options(rest_tol, hold, max_steps, joint_noise_std, velocity_noise_std) -> dict:
-    hold = _as_count(hold, "hold", 1)
+    hold = _as_count(hold, "hold", 1, MAX_STEPS)
     if rest_tol is None:
         rest_tol = default_rest_tol(joint_noise_std, velocity_noise_std, hold)
     return dict(rest_tol=as_positive(rest_tol, "rest_tol", 1.0),
                 jitter=jitter_allowance(joint_noise_std, velocity_noise_std), hold=hold,
-                max_steps=_as_count(max_steps, "max_steps", 1))
+                max_steps=_as_count(max_steps, "max_steps", 1, MAX_STEPS))
 
 
 def _warn_dropped(dropped: int, n: int) -> None:
@@ -576,7 +591,7 @@ def collect_gravity(n: int, *, seed: int = 0, friction: str | JointFriction | No
     n = _as_count(n, "n", 1)
     sim_options = _sim_options(friction, joint_noise_std, velocity_noise_std)
     options = dict(compensation=_as_choice(compensation, "compensation", GRAVITY_COMPENSATIONS),
-                   mu=_friction_levels(mu), gains=gains,
+                   mu=_friction_levels(mu), gains=_as_gains(gains),
                    rest=_rest_options(rest_tol, hold, max_steps, joint_noise_std,
                                       velocity_noise_std))
     targets_rng, noise_seed = _seeds(seed)
@@ -632,9 +647,11 @@ def estimate_acceleration(q_window: np.ndarray, dt: float) -> np.ndarray:
     q_window = np.asarray(q_window, dtype=float)
     if q_window.ndim != 2 or q_window.shape[0] < 3:
         raise ValueError(f"q_window must have shape (w, n) with w >= 3, got {q_window.shape}")
+    if not np.isfinite(q_window).all():
+        raise ValueError("q_window has entries that are not finite")
     dt = as_positive(dt, "dt", 1.0)
     coef, *_ = np.linalg.lstsq(_fit_design(len(q_window), dt), q_window, rcond=None)
-    return coef[2]
+    return check_finite_result(coef[2], "the fitted acceleration", "q_window or 1/dt")
 
 
 def acceleration_noise_std(window: int, dt: float, sigma: float) -> float:
@@ -666,7 +683,7 @@ def acceleration_noise_std(window: int, dt: float, sigma: float) -> float:
     >>> round(acceleration_noise_std(3, 1e-3, 1e-5), 3)  # sqrt(6) * 1e-5 / 1e-6
     24.495
     """
-    window = _as_count(window, "window", 3)
+    window = _as_count(window, "window", 3, MAX_STEPS)
     dt = as_positive(dt, "dt", 1.0)
     sigma = as_positive(sigma, "sigma", 1.0, allow_zero=True)
     A = _fit_design(window, dt)
@@ -749,7 +766,20 @@ def mass_from_probes(Delta: np.ndarray, Qdd: np.ndarray) -> np.ndarray:
     >>> bool(np.allclose(mass_from_probes(np.eye(2), Qdd), M))
     True
     """
-    M = np.linalg.solve(np.asarray(Qdd, float).T, np.asarray(Delta, float).T).T
+    Delta, Qdd = np.asarray(Delta, dtype=float), np.asarray(Qdd, dtype=float)
+    n = len(Delta)
+    for name, A in (("Delta", Delta), ("Qdd", Qdd)):
+        if A.shape != (n, n) or n == 0:
+            raise ValueError(f"Delta and Qdd must be square of one size, got {name} of shape "
+                             f"{A.shape} (Delta {Delta.shape})")
+        if not np.isfinite(A).all():
+            raise ValueError(f"{name} has entries that are not finite")
+    try:
+        M = np.linalg.solve(Qdd.T, Delta.T).T
+    except np.linalg.LinAlgError:
+        raise ValueError("Qdd is singular: the probes' accelerations are not independent"
+                         ) from None
+    M = check_finite_result(M, "M = Delta Qdd^-1", "Delta or 1/Qdd")
     return (M + M.T) / 2
 
 
@@ -952,7 +982,7 @@ def collect_mass(n_configs: int, *, seed: int = 0, friction: str | JointFriction
     True
     """
     n_configs = _as_count(n_configs, "n_configs", 1)
-    window = _as_count(window, "window", 3)
+    window = _as_count(window, "window", 3, MAX_STEPS)
     sim_options = _sim_options(friction, joint_noise_std, velocity_noise_std)
     options = _mass_options(method, probes, probe_scale, compensation, mu, gains, rest_tol,
                             hold, max_steps, joint_noise_std, velocity_noise_std)
@@ -973,7 +1003,7 @@ def _mass_options(method, probes, probe_scale, compensation, mu, gains, rest_tol
                 probes=_as_choice(probes, "probes", PROBE_DESIGNS),
                 probe_scale=as_positive(probe_scale, "probe_scale", 5.0),
                 compensation=_as_choice(compensation, "compensation", MASS_COMPENSATIONS),
-                mu=_friction_levels(mu), gains=gains,
+                mu=_friction_levels(mu), gains=_as_gains(gains),
                 rest=_rest_options(rest_tol, hold, max_steps, joint_noise_std,
                                    velocity_noise_std),
                 noise=(joint_noise_std, velocity_noise_std))
@@ -1006,7 +1036,9 @@ def window_tradeoff(windows: list[int], *, sigma: float = ENCODER_NOISE_STD, n_c
     -------
     WindowStudy
     """
-    windows = [_as_count(w, "window", 3) for w in windows]
+    if isinstance(windows, str) or not hasattr(windows, "__iter__"):
+        raise ValueError(f"windows must be a list of window lengths, got {windows!r}")
+    windows = [_as_count(w, "window", 3, MAX_STEPS) for w in windows]
     if not windows:
         raise ValueError("windows must hold at least one window length, got []")
     n_configs = _as_count(n_configs, "n_configs", 1)
@@ -1068,15 +1100,15 @@ def estimate_static_friction(n_configs: int = 2, *, seed: int = 0,
         Estimated static levels [N m].
     """
     n_configs = _as_count(n_configs, "n_configs", 1)
+    sim_options = _sim_options(friction, joint_noise_std, 0.0)
     options = dict(torque_max=as_positive(torque_max, "torque_max", 12.0),
-                   iterations=_as_count(iterations, "iterations", 1),
-                   steps=_as_count(steps, "steps", 2),
+                   iterations=_as_count(iterations, "iterations", 1, 100),
+                   steps=_as_count(steps, "steps", 2, MAX_STEPS),
                    threshold=max(1e-5, 6.0 * joint_noise_std),
                    rest=_rest_options(None, 50, 3000, joint_noise_std, 0.0))
     targets_rng, noise_seed = _seeds(seed)
     levels = _run_all(_breakaway_levels, sample_targets(n_configs, targets_rng), noise_seed,
-                      _sim_options(friction, joint_noise_std, 0.0), options, progress,
-                      "breakaway")
+                      sim_options, options, progress, "breakaway")
     levels = [mu for mu in levels if mu is not None]
     _warn_dropped(n_configs - len(levels), n_configs)
     if not levels:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from pandalab import dynamics
+from pandalab._lifetime import write_atomic
 from pandalab.errors import CheckpointError
 from pandalab.learning import experiments, networks
 
@@ -50,9 +51,33 @@ def load(directory: os.PathLike | str = DATA_DIR) -> networks.LearnedModel:
     return networks.LearnedModel(gravity_net=nets[0], mass_net=nets[1])
 
 
+REPORT_KEYS = ("seed", "n_gravity", "n_mass", "gravity_pooled_error",
+               "mass_median_frobenius_error")
+"""Entries every ``report.json`` written by :func:`train` has."""
+
+
 def report(directory: os.PathLike | str = DATA_DIR) -> dict:
-    """What :func:`train` measured when it wrote the checkpoints (sizes, errors, times)."""
-    return json.loads((Path(directory) / REPORT_FILE).read_text())
+    """What :func:`train` measured when it wrote the checkpoints (sizes, errors, times).
+
+    Raises
+    ------
+    CheckpointError
+        A missing, unreadable or incomplete ``report.json``.
+    """
+    path = Path(directory) / REPORT_FILE
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as e:
+        raise CheckpointError(path, "a training report",
+                              "no file: run `python -m pandalab train`") from e
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(path, "a JSON training report",
+                              f"an unreadable file ({type(e).__name__}: {e})") from e
+    missing = [key for key in REPORT_KEYS if not isinstance(summary, dict) or key not in summary]
+    if missing:
+        raise CheckpointError(path, f"a training report with {', '.join(REPORT_KEYS)}",
+                              f"no {', '.join(missing)}")
+    return summary
 
 
 def train(directory: os.PathLike | str = DATA_DIR, *, seed: int = 0, n_gravity: int = 1500,
@@ -101,7 +126,8 @@ def train(directory: os.PathLike | str = DATA_DIR, *, seed: int = 0, n_gravity: 
         "mass_label_error_median": float(np.median(experiments.mass_errors(mass_data))),
         **grade(networks.LearnedModel(gravity_net, mass_net), n_test, seed + 2),
     }
-    (directory / REPORT_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    # Atomic, like the checkpoints: an interrupted run leaves the previous report.
+    write_atomic(directory / REPORT_FILE, json.dumps(summary, indent=2) + "\n")
     return summary
 
 
