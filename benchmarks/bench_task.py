@@ -1,0 +1,102 @@
+"""Pick and place over a seeded sweep of masses and positions: the integration targets.
+
+Targets (issue "Integration chapter and demo"): success >= 95 % over >= 20 runs
+across the mass range and the region; median placement error <= 5 mm; mass
+estimate within 5 % of the truth at the goal; one pick and place (~15 s
+simulated) in <= 10 s of wall time, camera included.
+
+Each configuration runs the same seeded runs, so the columns compare like with
+like: the default pipeline (adaptive law on the learned arm model) beside the
+true arm model and, as the peer a roboticist would start from, the same
+pipeline without adaptation (the payload-free model throughout).
+
+    python benchmarks/bench_task.py [--runs 20] [--configs learned true fixed]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from pandalab import task
+
+CONFIGS = {
+    "learned": {},                                   # the demonstration's defaults
+    "true": {"model": "true"},
+    "fixed": {"adaptive": False},
+}
+
+
+def sweep(n: int, seed: int = 0) -> list[tuple[np.ndarray, float, int]]:
+    """``n`` (object_xy, mass, seed) spread over the region and 0.1-3 kg (seeded)."""
+    rng = np.random.default_rng(seed)
+    xy = np.column_stack([rng.uniform(*task.OBJECT_REGION_X, n),
+                          rng.uniform(*task.OBJECT_REGION_Y, n)])
+    masses = np.linspace(0.1, 3.0, n)[rng.permutation(n)]
+    return [(xy[i], float(masses[i]), i) for i in range(n)]
+
+
+def run_config(name: str, runs) -> list[dict]:
+    rows = []
+    for xy, mass, seed in runs:
+        start = time.perf_counter()
+        result = task.pick_and_place(xy, mass, seed=seed, **CONFIGS[name])
+        rows.append({"config": name, "seed": seed, "x": float(xy[0]), "y": float(xy[1]),
+                     "mass": mass, "success": result.success, "reason": result.reason,
+                     "placement_mm": 1e3 * result.placement_error_m,
+                     "mass_estimate": result.mass_estimate_kg,
+                     "mass_error_pct": 100 * (result.mass_estimate_kg - mass) / mass,
+                     "sim_s": result.sim_time_s, "wall_s": time.perf_counter() - start})
+        r = rows[-1]
+        print(f"  {name:8s} seed {seed:2d} m {mass:4.2f} kg: "
+              f"{'ok  ' if r['success'] else 'FAIL'} {r['placement_mm']:6.1f} mm, "
+              f"mass {r['mass_error_pct']:+6.1f} %, {r['sim_s']:4.1f} s sim in {r['wall_s']:4.1f} s"
+              + ("" if r["success"] else f"  ({r['reason']})"), flush=True)
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["success"]]
+    err = np.abs([r["mass_error_pct"] for r in ok]) if ok else np.array([np.inf])
+    return {"runs": len(rows), "success_pct": 100 * len(ok) / len(rows),
+            "placement_median_mm": float(np.median([r["placement_mm"] for r in ok]))
+            if ok else float("inf"),
+            "placement_max_mm": float(max(r["placement_mm"] for r in ok)) if ok else float("inf"),
+            "mass_error_median_pct": float(np.median(err)),
+            "mass_within_5pct": float(np.mean(err <= 5.0) * 100),
+            "mass_error_max_pct": float(err.max()),
+            "wall_median_s": float(np.median([r["wall_s"] for r in rows])),
+            "sim_median_s": float(np.median([r["sim_s"] for r in rows]))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--json", help="write all rows and the summary here")
+    args = parser.parse_args()
+    runs = sweep(args.runs)
+    rows, summary = [], {}
+    for name in args.configs:
+        print(f"{name}:")
+        config_rows = run_config(name, runs)
+        rows += config_rows
+        summary[name] = summarise(config_rows)
+    print(f"\n{'config':8s} {'success':>8s} {'place med':>10s} {'max':>7s} {'|dm| med':>9s} "
+          f"{'<=5%':>6s} {'|dm| max':>9s} {'wall med':>9s} {'sim med':>8s}")
+    for name, s in summary.items():
+        print(f"{name:8s} {s['success_pct']:7.0f}% {s['placement_median_mm']:8.1f}mm "
+              f"{s['placement_max_mm']:5.1f}mm {s['mass_error_median_pct']:8.1f}% "
+              f"{s['mass_within_5pct']:5.0f}% {s['mass_error_max_pct']:8.1f}% "
+              f"{s['wall_median_s']:8.1f}s {s['sim_median_s']:7.1f}s")
+    print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": rows, "summary": summary}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
