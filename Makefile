@@ -1,10 +1,12 @@
 # pandalab: build the book, run the tests, open the notebooks.
 #
-#   make book    execute the notebooks (jupyter-cache) and write book/_build/html
-#   make test    lint, unit tests + doctests, every notebook via nbmake, and a
-#                warnings-as-errors build of the book from those executed notebooks
+#   make book    execute the notebooks that changed (jupyter-cache) and write book/_build/html
+#   make test    lint, unit tests + doctests, every notebook via nbmake, a warnings-as-errors
+#                build of the book from those executed notebooks, that book in headless
+#                Chromium, and the wheel in a new venv running one notebook per part
 #   make lab     JupyterLab on the book's notebooks
 #   make serve   serve book/_build/html on http://127.0.0.1:8000 (PORT=...)
+#   make browser-test  check book/_build/html on disk and in headless Chromium
 #   make venv    only create/update .venv (the others do it when needed)
 #   make lock    regenerate requirements.txt in a fresh virtual environment
 #   make clean   remove build outputs (keeps .venv and the npm download in .cache)
@@ -48,10 +50,10 @@ MATHJAX := $(MATHJAX_DIR)/tex-chtml.js
 
 NOTEBOOKS = $(shell find $(BOOK) -name '*.ipynb' -not -path '$(BUILD)/*' -not -path '*/.ipynb_checkpoints/*' | sort)
 
-.PHONY: help venv .venv book test lint unit notebooks book-test lab serve lock clean distclean
+.PHONY: help venv .venv book test lint unit notebooks book-test browser-test wheel-test lab serve lock clean distclean
 
 help:
-	@sed -n '3,12p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,14p' Makefile | sed 's/^# \{0,1\}//'
 
 # ---------------------------------------------------------------- environment
 venv .venv: $(STAMP)
@@ -93,8 +95,11 @@ ifeq ($(EXECUTE),cache)
 	$(BIN)/jupyter-book build $(BOOK)
 else
 	@mkdir -p $(BUILD)
-	$(BIN)/python -c 'import sys, yaml; c = yaml.safe_load(open(sys.argv[1])); \
-	  c["execute"]["execute_notebooks"] = sys.argv[2]; \
+	@# (This copy of the config lives in _build/: its local extension paths are made
+	@# absolute, since Jupyter Book resolves them from the config file's folder.)
+	$(BIN)/python -c 'import os, sys, yaml; c = yaml.safe_load(open(sys.argv[1])); \
+	  c["execute"]["execute_notebooks"] = sys.argv[2]; ext = c["sphinx"].get("local_extensions") or {}; \
+	  c["sphinx"]["local_extensions"] = {k: os.path.abspath(os.path.join(os.path.dirname(sys.argv[1]), v)) for k, v in ext.items()}; \
 	  yaml.safe_dump(c, open(sys.argv[3], "w"), sort_keys=False)' \
 	  $(BOOK)/_config.yml $(EXECUTE) $(BUILD)/_config.$(EXECUTE).yml
 	$(BIN)/jupyter-book build $(BOOK) --config $(BUILD)/_config.$(EXECUTE).yml
@@ -102,7 +107,7 @@ endif
 	@echo "book: open $(BUILD)/html/index.html, or run 'make serve'"
 
 # ------------------------------------------------------------------------ test
-test: lint unit notebooks book-test
+test: lint unit notebooks book-test wheel-test
 	@echo "make test: all checks passed"
 
 lint: $(STAMP)
@@ -138,6 +143,61 @@ book-test: notebooks
 	  echo "error: intro.html does not load the local MathJax" >&2; exit 1; }
 	@test -f $(TEST_HTML)/mathjax/tex-chtml.js
 	@echo "book-test: $(TEST_HTML)/index.html"
+	$(MAKE) --no-print-directory browser-test HTML=$(TEST_HTML)
+
+# The built site on disk (no CDN reference, links resolve, launch and download
+# buttons) and in headless Chromium (math typeset, meshcat replays drew with
+# WebGL, no console error, nothing fetched from outside): tests/test_browser.py,
+# which skips in a plain pytest run and runs for real here. Screenshots go to
+# $(HTML)/_screenshots/. `make browser-test` alone checks book/_build/html.
+HTML ?= $(BUILD)/html
+browser-test: $(STAMP)
+	@test -f $(HTML)/index.html || { echo "error: no book in $(HTML): run 'make book'" >&2; exit 1; }
+	PANDALAB_HTML=$(HTML) $(BIN)/pytest -p no:cacheprovider -o addopts= -q tests/test_browser.py
+	@echo "browser-test: screenshots in $(HTML)/_screenshots"
+
+# The package as users get it: build the wheel, install it into a new venv and
+# run one notebook per part (WHEEL_NOTEBOOKS) against it, from a folder outside
+# the work tree, so that `import pandalab` can only find the wheel (a probe
+# notebook checks where pandalab and its data files come from). Installing the
+# lock into a fresh venv took 3 minutes here, so the new venv reuses .venv's
+# third-party packages through a .pth file; the wheel goes in before that file
+# exists, so that pip never sees, let alone uninstalls, .venv's editable pandalab.
+WHEEL_NOTEBOOKS ?= modeling/panda-in-pybullet perception-planning/kinematics-and-ik control/lyapunov-design
+define WHEEL_PROBE
+import pathlib, sys
+import pandalab
+from importlib.resources import files
+here = pathlib.Path(pandalab.__file__).resolve()
+venv = pathlib.Path(sys.prefix).resolve()
+assert here.is_relative_to(venv), f"pandalab from {here}, not from the venv {venv}"
+data = sorted(p.name for p in files("pandalab").joinpath("data").iterdir())
+assert "panda_inertial_gaz2019.csv" in data, f"pandalab/data in the wheel: {data}"
+print(f"pandalab from {here.parent}; data: {data}")
+endef
+export WHEEL_PROBE
+wheel-test: $(STAMP)
+	@start=$$(date +%s); tmp=$$(mktemp -d -t pandalab-wheel-XXXXXX); \
+	echo "wheel-test in $$tmp"; \
+	mkdir -p $$tmp/src $$tmp/book/_extra/replays; \
+	tar -cf - --exclude=__pycache__ pandalab pyproject.toml README.md | tar -C $$tmp/src -xf -; \
+	$(BIN)/python -m pip wheel --quiet --no-deps --no-build-isolation --no-index -w $$tmp/dist $$tmp/src; \
+	wheel=$$(ls $$tmp/dist/pandalab-*.whl); \
+	$(BIN)/python -m venv --without-pip $$tmp/venv; \
+	$(BIN)/python -m pip --python $$tmp/venv/bin/python install --quiet --no-deps --no-index $$wheel; \
+	$(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))' \
+	  > $$($$tmp/venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')/_pandalab_deps.pth; \
+	$$tmp/venv/bin/python -c 'import os, sys, nbformat as f; nb = f.v4.new_notebook(); \
+	  nb.cells = [f.v4.new_markdown_cell("# Wheel probe"), f.v4.new_code_cell(os.environ["WHEEL_PROBE"])]; \
+	  nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}; \
+	  f.write(nb, sys.argv[1])' $$tmp/book/wheel-probe.ipynb; \
+	for nb in $(WHEEL_NOTEBOOKS); do \
+	  mkdir -p $$tmp/book/$$(dirname $$nb); cp $(BOOK)/$$nb.ipynb $$tmp/book/$$nb.ipynb; done; \
+	echo "wheel-test: $$(basename $$wheel) ($$(du -k $$wheel | cut -f1) kB), built and installed in $$(( $$(date +%s) - start )) s"; \
+	(cd $$tmp/book && $$tmp/venv/bin/python -m pytest --nbmake --nbmake-timeout=600 -n $(JOBS) \
+	  -p no:cacheprovider -q wheel-probe.ipynb $(addsuffix .ipynb,$(WHEEL_NOTEBOOKS))); \
+	rm -rf $$tmp; \
+	echo "wheel-test: passed in $$(( $$(date +%s) - start )) s"
 
 # ----------------------------------------------------------------- utilities
 # Jupyter refuses to run as root unless told; containers often are root.

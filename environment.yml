@@ -39,5 +39,7 @@ dependencies:
       - ruff==0.17.7
       - pyyaml==6.0.4
       - packaging==26.4
+      - websocket-client==1.9.2
+      - pillow==13.0.0
       # the library itself, editable (paths are relative to this file)
       - -e .

@@ -7,7 +7,7 @@ copyright: "the pandalab authors"
 logo: ""
 only_build_toc_files: false
 # (also applied to the files copied from _extra: keep its git bookkeeping off the site)
-exclude_patterns: [_build, _extra, "**/.ipynb_checkpoints", .gitignore, "**/.gitkeep"]
+exclude_patterns: [_build, _extra, _ext, "**/.ipynb_checkpoints", .gitignore, "**/.gitkeep"]
 
 # Execution. Every notebook is stored without outputs and executed at build time.
 # `make book` uses the cache (a notebook re-runs when its code cells change;
@@ -41,21 +41,30 @@ html:
   use_edit_page_button: false
   extra_footer: ""
 
-# Launch buttons (Binder, Colab, Thebe) are off until the book is hosted.
+# Launch buttons on every notebook page: Binder builds environment.yml (at the
+# repository root), Colab opens the notebook from the repository, whose first
+# cell installs pandalab there. Thebe stays off: book/_ext/offline_pages.py
+# then removes its CDN script from the pages.
 launch_buttons:
   notebook_interface: jupyterlab
-  binderhub_url: ""
+  binderhub_url: https://mybinder.org
+  colab_url: https://colab.research.google.com
   jupyterhub_url: ""
-  colab_url: ""
   thebe: false
 
-# Placeholder until the repository is published; no button links to it yet.
+# PLACEHOLDER: the one place that names the repository. Binder and Colab
+# links are built from it; replace OWNER when the repository is published.
 repository:
-  url: https://github.com/OWNER/pandalab  # placeholder
+  url: https://github.com/OWNER/pandalab  # PLACEHOLDER
   path_to_book: book
   branch: main
 
 sphinx:
+  # Merge `config` below into Jupyter Book's Sphinx settings (the theme options
+  # that it derives from this file stay) instead of replacing them key by key.
+  recursive_update: true
+  local_extensions:
+    offline_pages: _ext   # no CDN script, no console error (see the file)
   extra_extensions:
     - sphinx.ext.autodoc
     - sphinx.ext.napoleon
@@ -75,3 +84,9 @@ sphinx:
     napoleon_google_docstring: false
     napoleon_numpy_docstring: true
     myst_heading_anchors: 3
+    html_theme_options:
+      # A download button on every page (.ipynb for the notebooks, and print to PDF).
+      use_download_button: true
+    html_context:
+      # Without it the theme logs "Got invalid theme mode" as a console error.
+      default_mode: auto

@@ -168,3 +168,28 @@ def test_api_page_documents_only_modules_that_exist():
     assert modules
     missing = [m for m in modules if importlib.util.find_spec(m) is None]
     assert not missing, f"api.md documents modules that do not exist: {missing}"
+
+
+def test_launch_buttons_binder_colab_and_download():
+    config = _config()
+    launch = config["launch_buttons"]
+    assert launch["binderhub_url"] == "https://mybinder.org"
+    assert launch["colab_url"] == "https://colab.research.google.com"
+    # Thebe would load its library from a CDN (offline_pages drops it while off).
+    assert launch["thebe"] is False
+    # Binder and Colab links are built from the repository (a GitHub URL,
+    # a placeholder until published) and the book's folder in it.
+    repo = config["repository"]
+    assert re.fullmatch(r"https://github\.com/[\w.-]+/pandalab", repo["url"])
+    assert repo["path_to_book"] == "book"
+    assert (BOOK.parent / "environment.yml").is_file(), "Binder builds environment.yml"
+    assert config["sphinx"]["config"]["html_theme_options"]["use_download_button"] is True
+
+
+def test_offline_pages_extension_is_loaded():
+    sphinx = _config()["sphinx"]
+    # Merging (not replacing) keeps the theme options derived from _config.yml.
+    assert sphinx["recursive_update"] is True
+    path = sphinx["local_extensions"]["offline_pages"]
+    assert (BOOK / path / "offline_pages.py").is_file()
+    assert path in _config()["exclude_patterns"]

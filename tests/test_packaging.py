@@ -205,3 +205,31 @@ def test_ci_script_runs_make_test():
     assert "set -euo pipefail" in text
     assert "make test" in text
     assert run.stat().st_mode & 0o111, ".ci/run must be executable"
+
+
+def _make_rule(target: str) -> str:
+    """The prerequisites and recipe of one Makefile target, as text."""
+    text = (ROOT / "Makefile").read_text()
+    m = re.search(rf"^{re.escape(target)}:(.*?)(?=^\S[^\n]*:|\Z)", text, re.M | re.S)
+    assert m, f"no '{target}:' rule in the Makefile"
+    return m[1]
+
+
+def test_make_test_runs_the_browser_and_wheel_tests():
+    assert {"book-test", "wheel-test"} <= set(_make_rule("test").split("\n")[0].split())
+    # The browser test skips unless PANDALAB_HTML names a built site: the make
+    # targets must set it, or the browser test never runs.
+    assert "browser-test" in _make_rule("book-test")
+    assert "PANDALAB_HTML=" in _make_rule("browser-test")
+    assert "tests/test_browser.py" in _make_rule("browser-test")
+
+
+def test_wheel_test_runs_notebooks_outside_the_work_tree():
+    rule = _make_rule("wheel-test")
+    assert "pip wheel" in rule and "mktemp -d" in rule and "--nbmake" in rule
+    # It installs the wheel before the .pth that reuses .venv's packages.
+    assert rule.index("install --quiet --no-deps") < rule.index(".pth")
+
+
+def test_ci_installs_chromium_for_the_browser_test():
+    assert "chromium" in (ROOT / ".ci" / "run").read_text()

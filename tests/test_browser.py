@@ -1,0 +1,543 @@
+"""The built book as a reader gets it: files on disk, then pages in headless Chromium.
+
+`make book-test` runs this module on the HTML it has just built, naming the
+folder in PANDALAB_HTML. Without that variable (a plain `pytest` run) every
+test here skips; with it nothing skips: a missing page or browser fails.
+
+On the whole site: no reference to a CDN or other external script, stylesheet,
+image or frame; every relative link, image and frame resolves (anchors too);
+every notebook page has Binder, Colab and download buttons. In Chromium, for
+each page of PAGES and each replay of REPLAYS: MathJax typeset every formula
+without a TeX error and left no raw TeX, every meshcat replay made a WebGL canvas that drew, no
+console error or uncaught exception, no request left localhost, and the links
+of the live DOM resolve. Screenshots, and a JSON of what was seen on each
+page, go to <html>/_screenshots/.
+
+The browser is driven over the Chrome DevTools protocol (websocket-client),
+with Debian's chromium (CHROMIUM overrides the path).
+"""
+
+from __future__ import annotations
+
+import base64
+import functools
+import http.server
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+import urllib.request
+from html.parser import HTMLParser
+from pathlib import Path
+from urllib.parse import unquote, urlsplit
+
+import pytest
+
+# One page per part of the book, the introduction and the API page; a path
+# relative to the site root. Extend freely: every check applies to each.
+PAGES = (
+    "intro.html",
+    "modeling/learning-gravity.html",
+    "perception-planning/rrt-and-trajectories.html",
+    "control/lyapunov-design.html",
+    "integration/index.html",
+    "appendix/api.html",
+)
+# meshcat replays opened on their own (they are also checked inside PAGES).
+REPLAYS = ("replays/rrt-transfer.html",)
+
+ENV = "PANDALAB_HTML"
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--hide-scrollbars",
+    "--remote-debugging-port=0",
+)
+VIEWPORT = (1280, 900)
+PAGE_TIMEOUT = 60.0  # s, load + MathJax of one page on a busy 2-core machine
+REPLAY_TIMEOUT = 60.0  # s, until a replay's canvas exists and has a WebGL context
+# A drawn scene: at least this fraction of the frame's pixels differ from the
+# median colour of their row (meshcat's background is a vertical gradient).
+MIN_DRAWN_FRACTION = 0.01
+
+# Hosts of content delivery networks; any reference to one in a built page is
+# a page that needs the internet.
+CDN_HOST = re.compile(
+    r"(^|[.-])cdn[.-]|(^|\.)(unpkg\.com|jsdelivr\.net|cdnjs\.com|googleapis\.com|"
+    r"gstatic\.com|bootstrapcdn\.com|code\.jquery\.com|polyfill\.io|cdn\.plot\.ly|"
+    r"mathjax\.org|cloudflare\.com|rawgit(hub)?\.com|githack\.com)$",
+    re.I,
+)
+URL_HOST = re.compile(r"(?:https?:)?//([A-Za-z0-9-]+(?:\.[A-Za-z0-9-]+)+)")
+CSS_REMOTE = re.compile(r"(url\(\s*['\"]?|@import\s+['\"])(https?:)?//", re.I)
+# Attributes that make the browser fetch something (<a href> is only a link).
+LOADING_ATTRS = {
+    "script": ("src",), "img": ("src", "srcset"), "iframe": ("src",), "frame": ("src",),
+    "source": ("src", "srcset"), "video": ("src", "poster"), "audio": ("src",),
+    "track": ("src",), "embed": ("src",), "object": ("data",), "input": ("src",),
+}
+LOADING_LINK_RELS = {"stylesheet", "preload", "modulepreload", "prefetch", "icon",
+                     "shortcut", "manifest", "apple-touch-icon"}
+LINK_ATTRS = {"a": "href", "link": "href", "img": "src", "iframe": "src", "script": "src",
+              "source": "src"}
+
+
+# --------------------------------------------------------------------- site
+@pytest.fixture(scope="module")
+def site() -> Path:
+    value = os.environ.get(ENV)
+    if not value:
+        pytest.skip(f"{ENV} is not set: these tests need a built book; `make test` runs "
+                    f"them on the one it builds, `make browser-test` on book/_build/html")
+    html = Path(value).resolve()
+    assert (html / "index.html").is_file(), f"{ENV}={value}: no index.html there"
+    return html
+
+
+def _html_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*.html") if "_screenshots" not in p.parts)
+
+
+class _Tags(HTMLParser):
+    """Start tags with their attributes, and every id, of one HTML file."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.tags: list[tuple[str, dict[str, str]]] = []
+        self.ids: set[str] = set()
+
+    def handle_starttag(self, tag, attrs):
+        attrs = {k: v or "" for k, v in attrs}
+        self.tags.append((tag, attrs))
+        for key in ("id", "name"):
+            if attrs.get(key):
+                self.ids.add(attrs[key])
+
+
+@functools.cache
+def _parse(path: Path) -> _Tags:
+    parser = _Tags()
+    parser.feed(path.read_text(errors="replace"))
+    return parser
+
+
+def _is_remote(url: str) -> bool:
+    return bool(re.match(r"^([a-z][a-z0-9+.-]*:)?//", url.strip(), re.I))
+
+
+def _cdn_hosts(text: str) -> set[str]:
+    return {h for h in URL_HOST.findall(text) if CDN_HOST.search(h)}
+
+
+def _remote_loads(path: Path) -> list[str]:
+    found = []
+    for tag, attrs in _parse(path).tags:
+        names = list(LOADING_ATTRS.get(tag, ()))
+        rels = set(attrs.get("rel", "").lower().split())
+        if tag == "link" and rels & LOADING_LINK_RELS:
+            names.append("href")
+        for name in names:
+            for url in re.split(r",\s*", attrs.get(name, "")):
+                if url and _is_remote(url):
+                    found.append(f"<{tag} {name}={url.split()[0]!r}>")
+    return found
+
+
+def test_no_cdn_or_external_resource(site):
+    problems = []
+    for path in _html_files(site) + sorted(site.rglob("*.css")):
+        rel = path.relative_to(site).as_posix()
+        text = path.read_text(errors="replace")
+        problems += [f"{rel}: CDN host {h}" for h in sorted(_cdn_hosts(text))]
+        problems += [f"{rel}: remote url()/@import" for _ in CSS_REMOTE.finditer(text)][:1]
+        if path.suffix == ".html":
+            problems += [f"{rel}: loads {what}" for what in _remote_loads(path)]
+    assert not problems, "the built site needs the internet:\n" + "\n".join(problems)
+
+
+def _target(site: Path, page: Path, url: str) -> tuple[Path | None, str]:
+    """(file a relative URL of `page` points to, its fragment); None if it is not local."""
+    if not url or _is_remote(url) or re.match(r"^[a-z][a-z0-9+.-]*:", url, re.I):
+        return None, ""
+    parts = urlsplit(url)
+    if parts.path.startswith("/"):
+        path = site / unquote(parts.path).lstrip("/")
+    else:
+        path = page.parent / unquote(parts.path) if parts.path else page
+    if path.is_dir():
+        path = path / "index.html"
+    return path, unquote(parts.fragment)
+
+
+def _broken(site: Path, page: Path, url: str) -> str | None:
+    path, fragment = _target(site, page, url)
+    if path is None:
+        return None
+    resolved = Path(os.path.normpath(path))
+    if site not in resolved.parents and resolved != site:
+        return f"{url} leaves the site"
+    if not resolved.is_file():
+        return f"{url} (no file {resolved.relative_to(site).as_posix()})"
+    if fragment and resolved.suffix == ".html" and fragment not in _parse(resolved).ids:
+        return f"{url} (no id {fragment!r} in {resolved.relative_to(site).as_posix()})"
+    return None
+
+
+def test_internal_links_resolve(site):
+    problems = []
+    for page in _html_files(site):
+        if page.parent.name == "replays" or "_static" in page.relative_to(site).parts:
+            continue  # meshcat's self-contained viewer; the themes' Jinja templates
+        rel = page.relative_to(site).as_posix()
+        for tag, attrs in _parse(page).tags:
+            name = LINK_ATTRS.get(tag)
+            if name and attrs.get(name):
+                bad = _broken(site, page, attrs[name])
+                if bad:
+                    problems.append(f"{rel}: <{tag}> {bad}")
+    assert not problems, f"{len(problems)} broken internal links:\n" + "\n".join(problems[:50])
+
+
+def test_pages_to_check_exist(site):
+    missing = [p for p in PAGES + REPLAYS if not (site / p).is_file()]
+    assert not missing, f"pages of PAGES/REPLAYS not in the built site: {missing}"
+    # The browser checks must have something to check.
+    texts = {p: (site / p).read_text(errors="replace") for p in PAGES}
+    assert any('class="math' in t for t in texts.values()), "no page of PAGES has math"
+    assert any('src="../replays/' in t for t in texts.values()), "no page of PAGES has a replay"
+
+
+def test_notebook_pages_have_launch_and_download_buttons(site):
+    notebooks = sorted((site / "_sources").rglob("*.ipynb"))
+    assert notebooks, "no notebook in the built site's _sources/"
+    problems = []
+    for source in notebooks:
+        name = source.relative_to(site / "_sources").with_suffix("").as_posix()
+        page = site / f"{name}.html"
+        hrefs = [a.get("href", "") for tag, a in _parse(page).tags if tag == "a"]
+        for what, pattern in (
+            ("Binder", rf"^https://mybinder\.org/v2/gh/[^/]+/[^/]+/[^?]+\?urlpath=lab/tree/"
+                       rf"book/{re.escape(name)}\.ipynb$"),
+            ("Colab", rf"^https://colab\.research\.google\.com/github/[^/]+/[^/]+/blob/"
+                      rf"[^/]+/book/{re.escape(name)}\.ipynb$"),
+            ("download", rf"(^|/)_sources/{re.escape(name)}\.ipynb$"),
+        ):
+            if not any(re.search(pattern, h) for h in hrefs):
+                problems.append(f"{name}.html: no {what} button")
+    assert not problems, "\n".join(problems)
+
+
+# ------------------------------------------------------------------ browser
+class _Quiet(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture(scope="module")
+def base_url(site):
+    handler = functools.partial(_Quiet, directory=str(site))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/"
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture(scope="module")
+def devtools(site):
+    """Port of the DevTools HTTP endpoint of a headless Chromium started for this module."""
+    exe = os.environ.get("CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
+    assert Path(exe).is_file(), (
+        f"no Chromium at {exe}: install Debian's (apt-get install chromium) or set CHROMIUM"
+    )
+    profile = Path(tempfile.mkdtemp(prefix="pandalab-chromium-"))
+    width, height = VIEWPORT
+    proc = subprocess.Popen(
+        [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}",
+         "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    port_file = profile / "DevToolsActivePort"
+    deadline = time.monotonic() + 30
+    while not (port_file.is_file() and port_file.read_text().strip()):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            err = proc.stderr.read().decode(errors="replace")[-2000:]
+            pytest.fail(f"Chromium did not start (exit {proc.poll()}):\n{err}")
+        time.sleep(0.05)
+    yield int(port_file.read_text().split()[0])
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
+class Tab:
+    """One browser tab over the DevTools protocol: commands in, events collected."""
+
+    def __init__(self, port: int) -> None:
+        import websocket  # the test extra; imported here so that skips need nothing
+
+        request = urllib.request.Request(f"http://127.0.0.1:{port}/json/new?about:blank",
+                                         method="PUT")
+        with urllib.request.urlopen(request, timeout=10) as response:
+            self.target = json.load(response)
+        self.port = port
+        self.ws = websocket.create_connection(self.target["webSocketDebuggerUrl"],
+                                              suppress_origin=True, timeout=PAGE_TIMEOUT)
+        self.events: list[dict] = []
+        self._id = 0
+        for domain in ("Page", "Runtime", "Log", "Network"):
+            self.call(f"{domain}.enable")
+        width, height = VIEWPORT
+        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height,
+                  deviceScaleFactor=1, mobile=False)
+
+    def _receive(self) -> dict:
+        message = json.loads(self.ws.recv())
+        if "method" in message:
+            self.events.append(message)
+        return message
+
+    def call(self, method: str, **params):
+        self._id += 1
+        self.ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            message = self._receive()
+            if message.get("id") == self._id:
+                if "error" in message:
+                    raise RuntimeError(f"{method}: {message['error']}")
+                return message.get("result", {})
+
+    def wait_for(self, method: str, timeout: float = PAGE_TIMEOUT) -> dict:
+        deadline = time.monotonic() + timeout
+        seen = len(self.events)
+        for event in self.events:
+            if event["method"] == method:
+                return event
+        while time.monotonic() < deadline:
+            self.ws.settimeout(max(0.1, deadline - time.monotonic()))
+            self._receive()
+            for event in self.events[seen:]:
+                if event["method"] == method:
+                    return event
+            seen = len(self.events)
+        raise TimeoutError(f"no {method} within {timeout} s")
+
+    def js(self, expression: str, timeout: float = PAGE_TIMEOUT):
+        """Value of a JavaScript expression (a promise is awaited)."""
+        self.ws.settimeout(timeout + 5)
+        result = self.call("Runtime.evaluate", expression=expression, awaitPromise=True,
+                           returnByValue=True, timeout=int(timeout * 1000))
+        if "exceptionDetails" in result:
+            details = result["exceptionDetails"]
+            raise RuntimeError(details.get("exception", {}).get("description") or details)
+        return result["result"].get("value")
+
+    def open(self, url: str) -> None:
+        self.call("Page.navigate", url=url)
+        self.wait_for("Page.loadEventFired")
+
+    def screenshot(self, path: Path) -> bytes:
+        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(png)
+        return png
+
+    def close(self) -> None:
+        self.ws.close()
+        with urllib.request.urlopen(
+                f"http://127.0.0.1:{self.port}/json/close/{self.target['id']}", timeout=10):
+            pass
+
+    # What went wrong in the page, from the collected events.
+    def console_errors(self, base: str) -> list[str]:
+        out = []
+        for event in self.events:
+            method, p = event["method"], event["params"]
+            if method == "Runtime.consoleAPICalled" and p["type"] in ("error", "assert"):
+                text = " ".join(str(a.get("value", a.get("description", ""))) for a in p["args"])
+                out.append(f"console.{p['type']}: {text}")
+            elif method == "Runtime.exceptionThrown":
+                d = p["exceptionDetails"]
+                text = d.get("exception", {}).get("description") or d.get("text")
+                out.append(f"uncaught: {text} ({d.get('url', '')}:{d.get('lineNumber')})")
+            elif method == "Log.entryAdded" and p["entry"]["level"] == "error":
+                entry = p["entry"]
+                # Chromium asks for /favicon.ico on its own; no page refers to it.
+                if entry.get("url") != base + "favicon.ico":
+                    out.append(f"log ({entry['source']}): {entry['text']} {entry.get('url', '')}")
+        return out
+
+    def external_requests(self, base: str) -> list[str]:
+        urls = (e["params"]["request"]["url"] for e in self.events
+                if e["method"] == "Network.requestWillBeSent")
+        return sorted({u for u in urls
+                       if not u.startswith((base, "data:", "blob:", "about:"))})
+
+
+@pytest.fixture
+def tab(devtools):
+    t = Tab(devtools)
+    yield t
+    t.close()
+
+
+def _slug(page: str) -> str:
+    return page.removesuffix(".html").replace("/", "--")
+
+
+MATH_JS = r"""
+(async () => {
+  const formulas = document.querySelectorAll('.math');
+  if (formulas.length && !(window.MathJax && MathJax.startup)) {
+    return {formulas: formulas.length, error: 'MathJax did not load'};
+  }
+  if (window.MathJax && MathJax.startup) { await MathJax.startup.promise; }
+  const untypeset = [...formulas].filter(e => !e.querySelector('mjx-container'))
+                                 .map(e => e.textContent.trim().slice(0, 80));
+  // Raw TeX left in the text a reader sees (code and outputs excluded).
+  const skip = 'pre, code, script, style, textarea, mjx-container, .cell_output, .output';
+  const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+  const raw = [];
+  for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+    if (n.parentElement.closest(skip)) continue;
+    const m = n.textContent.match(/\$\$|\\\(|\\\[|\\begin\{/);
+    if (m) raw.push(n.textContent.trim().slice(0, 80));
+  }
+  // TeX that MathJax could not parse is shown as a red error box.
+  const texErrors = [...document.querySelectorAll('mjx-merror')]
+    .map(e => e.getAttribute('data-mjx-error') || e.textContent).slice(0, 5);
+  return {formulas: formulas.length,
+          containers: document.querySelectorAll('mjx-container').length,
+          untypeset, raw, texErrors};
+})()
+"""
+
+LINKS_JS = """
+[...document.querySelectorAll('a[href], link[href], img[src], iframe[src], script[src]')]
+  .map(e => e.href || e.src).filter(u => typeof u === 'string')
+"""
+
+# Waits until the canvas of a replay (this document, or the iframe number `i`)
+# exists with a live WebGL context; returns its box in the viewport.
+CANVAS_JS = r"""
+new Promise(resolve => {
+  const frame = %(frame)s;
+  if (frame) frame.scrollIntoView({block: 'center'});
+  const start = Date.now();
+  (function poll() {
+    const doc = frame ? frame.contentDocument : document;
+    const canvas = doc && doc.querySelector('canvas');
+    const gl = canvas && (canvas.getContext('webgl2') || canvas.getContext('webgl'));
+    if (gl && canvas.width > 0) {
+      const box = (frame || canvas).getBoundingClientRect();
+      resolve({webgl: !gl.isContextLost(), kind: gl.constructor.name,
+               box: [box.left, box.top, box.width, box.height]});
+    } else if (Date.now() - start > %(timeout)d) {
+      resolve({webgl: false, canvas: !!canvas, frame: !!frame});
+    } else setTimeout(poll, 100);
+  })();
+})
+"""
+
+
+def _drawn_fraction(png: bytes, box) -> float:
+    """Fraction of the pixels in `box` that differ from the median colour of their row."""
+    import numpy as np
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    left, top, width, height = (int(round(v)) for v in box)
+    crop = img[max(top, 0):max(top, 0) + height, max(left, 0):max(left, 0) + width]
+    if crop.size == 0:
+        return 0.0
+    median = np.median(crop, axis=1, keepdims=True)
+    return float((np.abs(crop - median).sum(axis=2) > 24).mean())
+
+
+def _check_replay(tab: Tab, frame_js: str, shot: Path, label: str,
+                  stats: dict) -> list[str]:
+    state = tab.js(CANVAS_JS % {"frame": frame_js, "timeout": REPLAY_TIMEOUT * 1000},
+                   timeout=REPLAY_TIMEOUT + 5)
+    if not state.get("webgl"):
+        return [f"{label}: no canvas with a WebGL context ({state})"]
+    time.sleep(2.0)  # let the viewer draw a few frames
+    drawn = _drawn_fraction(tab.screenshot(shot), state["box"])
+    stats.setdefault("replays", []).append(
+        {"context": state["kind"], "drawn_fraction": round(drawn, 4), "screenshot": shot.name})
+    if drawn < MIN_DRAWN_FRACTION:
+        return [f"{label}: the {state['kind']} canvas looks blank "
+                f"({drawn:.2%} of its pixels drawn, see {shot.name})"]
+    return []
+
+
+def _live_links(tab: Tab, site: Path, base: str, page: str) -> list[str]:
+    problems = []
+    for url in sorted(set(tab.js(LINKS_JS))):
+        if url.startswith(base):
+            bad = _broken(site, site / page, "/" + url[len(base):])
+            if bad:
+                problems.append(f"broken link {bad}")
+    return problems
+
+
+def _save_stats(path: Path, stats: dict, problems: list[str]) -> None:
+    """What the browser saw on one page, beside its screenshots."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({**stats, "problems": problems}, indent=1) + "\n")
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_page_in_browser(page, site, base_url, tab):
+    assert (site / page).is_file(), f"{page} is not in the built site"
+    shots = site / "_screenshots"
+    tab.open(base_url + page)
+    problems = []
+    math = tab.js(MATH_JS)
+    stats = {"page": page, "formulas": math.get("formulas"),
+             "mjx_containers": math.get("containers")}
+    if math.get("error"):
+        problems.append(math["error"])
+    else:
+        if math["untypeset"]:
+            problems.append(f"{len(math['untypeset'])} of {math['formulas']} formulas not "
+                            f"typeset, e.g. {math['untypeset'][:3]}")
+        if math["raw"]:
+            problems.append(f"raw TeX in the text: {math['raw'][:3]}")
+        if math["texErrors"]:
+            problems.append(f"TeX errors: {math['texErrors']}")
+    tab.screenshot(shots / f"{_slug(page)}.png")
+    n_replays = tab.js("document.querySelectorAll('iframe[src*=\"replays/\"]').length")
+    for i in range(n_replays):
+        frame = f"document.querySelectorAll('iframe[src*=\"replays/\"]')[{i}]"
+        problems += _check_replay(tab, frame, shots / f"{_slug(page)}--replay{i}.png",
+                                  f"replay iframe {i}", stats)
+    problems += _live_links(tab, site, base_url, page)
+    problems += [f"request outside the site: {u}" for u in tab.external_requests(base_url)]
+    problems += tab.console_errors(base_url)
+    _save_stats(shots / f"{_slug(page)}.json", stats, problems)
+    assert not problems, f"{page}:\n" + "\n".join(problems)
+    if page == "perception-planning/rrt-and-trajectories.html":
+        assert n_replays >= 1, f"{page} embeds no meshcat replay"
+
+
+@pytest.mark.parametrize("replay", REPLAYS)
+def test_replay_in_browser(replay, site, base_url, tab):
+    assert (site / replay).is_file(), f"{replay} is not in the built site"
+    tab.open(base_url + replay)
+    shots, stats = site / "_screenshots", {"page": replay}
+    problems = _check_replay(tab, "null", shots / f"{_slug(replay)}.png", replay, stats)
+    problems += [f"request outside the site: {u}" for u in tab.external_requests(base_url)]
+    problems += tab.console_errors(base_url)
+    _save_stats(shots / f"{_slug(replay)}.json", stats, problems)
+    assert not problems, f"{replay}:\n" + "\n".join(problems)
