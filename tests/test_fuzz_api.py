@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from pandalab import control, kinematics, perception, planning, robot, task, trajectory
-from pandalab.errors import IKError, PlanningError
+from pandalab.errors import IKError, PandalabError, PlanningError
 from pandalab.learning import data, experiments, least_squares
 from pandalab.sim import CameraConfig, CameraImage
 
@@ -91,7 +91,8 @@ def outcome(call, names: tuple[str, ...], errors=(ValueError,)):
     try:
         result = call()
     except errors as error:
-        if type(error) is ValueError:
+        # numpy's LinAlgError is a ValueError too, and names nothing: not good enough.
+        if isinstance(error, ValueError) and not isinstance(error, PandalabError):
             message = str(error)
             assert any(name in message for name in names), (
                 f"ValueError names none of {names}: {message!r}")
