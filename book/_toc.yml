@@ -23,9 +23,11 @@ parts:
     chapters:
       - file: control/index
       - file: control/lyapunov-design
+      - file: control/adaptive-payload
   - caption: Integration
     chapters:
       - file: integration/index
+      - file: integration/faults
   - caption: Appendix
     chapters:
       - file: appendix/api

@@ -409,9 +409,8 @@ class EstimatedPayloadModel:
     adaptation (with 1 mrad encoder noise, 2 kg was estimated at the 3 kg bound).
     With :math:`\hat m` from ``controller``,
 
-    .. math:: \ddot q = (M + \hat m J_p^	op J_p)^{-1}
-              \left(	au - c - G - \hat m J_p^	op(\dot J_p\dot q - g)
-ight).
+    .. math:: \ddot q = (M + \hat m J_p^\top J_p)^{-1}
+              \left(\tau - c - G - \hat m J_p^\top(\dot J_p\dot q - g)\right).
 
     Parameters
     ----------
