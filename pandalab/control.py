@@ -400,6 +400,75 @@ class AdaptiveController:
         return float(0.5 * s @ np.asarray(M) @ s + 0.5 * (self.m_hat - m_true) ** 2 / self.gamma)
 
 
+class CachedModel:
+    r"""A slow model evaluated only when the arm has moved: the learned networks in a 1 kHz loop.
+
+    A query of the learned networks costs about 2 ms, twice the control period.
+    The arm moves at most about 2 mrad in a period, so :math:`\hat M(q)`, the
+    Christoffel symbols :math:`\hat\Gamma(q)` and :math:`\hat G(q)` are recomputed
+    only when ``q`` is more than ``tolerance`` from where they were last
+    evaluated; in between, the velocity terms are formed from the cached symbols,
+    :math:`(C(q, \dot q)\,v)_i = \sum_{jk} \Gamma_{ijk}\, v_j \dot q_k`, exact in
+    :math:`\dot q`. Offers the methods the controllers and filters use.
+
+    Parameters
+    ----------
+    model : object with ``mass_matrix``, ``christoffel`` and ``gravity``
+        E.g. :class:`~pandalab.learning.networks.LearnedModel`.
+    tolerance : float
+        Largest joint displacement [rad] before the terms are recomputed.
+
+    Attributes
+    ----------
+    refreshes : int
+        How many times the terms were computed.
+    """
+
+    def __init__(self, model, tolerance: float = 0.005):
+        self.model = model
+        self.tolerance = as_positive(tolerance, "tolerance", 0.1)
+        self.refreshes = 0
+        self._q: np.ndarray | None = None
+
+    def _terms(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = as_vector(q, "q", N)
+        if self._q is None or np.abs(q - self._q).max() > self.tolerance:
+            self._M, self._Gamma, self._G = (self.model.mass_matrix(q),
+                                             self.model.christoffel(q), self.model.gravity(q))
+            self._q = q.copy()
+            self.refreshes += 1
+        return self._M, self._Gamma, self._G
+
+    def mass_matrix(self, q) -> np.ndarray:
+        r""":math:`\hat M` [kg m^2], shape (7, 7)."""
+        return self._terms(q)[0]
+
+    def gravity(self, q) -> np.ndarray:
+        r""":math:`\hat G` [N m], shape (7,)."""
+        return self._terms(q)[2]
+
+    def coriolis_vector(self, q, dq) -> np.ndarray:
+        r""":math:`\hat C(q, \dot q)\dot q` [N m], shape (7,)."""
+        dq = as_vector(dq, "dq", N)
+        return (self._terms(q)[1] @ dq) @ dq
+
+    def reference_torque(self, q, dq, dq_r, ddq_r) -> np.ndarray:
+        r""":math:`\hat M\ddot q_r + \hat C(q, \dot q)\dot q_r + \hat G` [N m], shape (7,)."""
+        M, Gamma, G = self._terms(q)
+        C = Gamma @ as_vector(dq, "dq", N)
+        return M @ as_vector(ddq_r, "ddq_r", N) + C @ as_vector(dq_r, "dq_r", N) + G
+
+    def inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
+        r""":math:`\hat M\ddot q + \hat C\dot q + \hat G` [N m], shape (7,)."""
+        return self.reference_torque(q, dq, dq, ddq)
+
+    def forward_dynamics(self, q, dq, tau) -> np.ndarray:
+        r""":math:`\hat M^{-1}(\tau - \hat C\dot q - \hat G)` [rad/s^2], shape (7,)."""
+        M = self._terms(q)[0]
+        bias = self.inverse_dynamics(q, dq, np.zeros(N))
+        return np.linalg.solve(M, as_vector(tau, "tau", N) - bias)
+
+
 class EstimatedPayloadModel:
     r"""The arm's model plus the payload an adaptive controller currently estimates.
 

@@ -554,7 +554,7 @@ def _arm_model(name: str):
     if name == "true":
         return PandaModel()
     from pandalab.learning import pretrained  # torch only when the learned model is used
-    return pretrained.load()
+    return control.CachedModel(pretrained.load())
 
 
 def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,

@@ -206,3 +206,20 @@ def test_payload_terms_from_pybullet_match_the_kinematic_ones(model, rng):
         for fast, kinematic in zip(model.payload_dynamics(q, dq),
                                    control.point_mass_dynamics(q, dq), strict=True):
             np.testing.assert_allclose(fast, kinematic, atol=1e-9)
+
+
+def test_cached_model_agrees_with_its_model_and_refreshes_only_when_q_moves(model, rng):
+    cached = control.CachedModel(model, tolerance=0.005)
+    q = random_configurations(rng, 1)[0]
+    dq, dq_r, ddq_r = rng.uniform(-1, 1, (3, 7))
+    np.testing.assert_allclose(cached.reference_torque(q, dq, dq_r, ddq_r),
+                               model.reference_torque(q, dq, dq_r, ddq_r), atol=1e-9)
+    np.testing.assert_allclose(cached.forward_dynamics(q, dq, ddq_r),
+                               model.forward_dynamics(q, dq, ddq_r), atol=1e-8)
+    # Within the tolerance the terms are reused: exact in dq, off by O(tolerance) in q.
+    near = q + 0.004
+    tau = cached.inverse_dynamics(near, dq, ddq_r)
+    assert cached.refreshes == 1
+    assert np.abs(tau - model.inverse_dynamics(near, dq, ddq_r)).max() < 0.02 * np.abs(tau).max()
+    cached.gravity(q + 0.006)
+    assert cached.refreshes == 2
