@@ -210,22 +210,23 @@ def step_costs(traj, model, number: int, repeat: int,
         return call
 
     kinematic = adaptive(model)
-    kinematic.regressor = control.point_mass_regressor
+    kinematic._terms = kinematic._model_and_kinematic_terms   # numpy Y_m instead of C++
     learned, learned_name = learned_model(learned_dir)
     body, c = model._body, model._client   # the same client: a like-for-like peer
     q9 = [*q[0].tolist(), 0.04, 0.04]
     v9 = [*dq[0].tolist(), 0.0, 0.0]
 
-    def raw_nine():
-        for _ in range(9):
+    def raw_calls():   # what the adaptive step asks of PyBullet: 6 ID queries, 1 mass matrix
+        for _ in range(6):
             p.calculateInverseDynamics(body, q9, v9, v9, physicsClientId=c)
+        p.calculateMassMatrix(body, q9, physicsClientId=c)
 
     rows = [
         ("AdaptiveController, PandaModel (C++ regressor)", stepper(adaptive(model))),
         ("AdaptiveController, point_mass_regressor (numpy J, dJ)", stepper(kinematic)),
         ("ComputedTorque, PandaModel", stepper(control.ComputedTorque(model))),
         (f"AdaptiveController, LearnedModel: {learned_name}", stepper(adaptive(learned))),
-        ("peer: 9 x p.calculateInverseDynamics (raw PyBullet)", raw_nine),
+        ("peer: 6 x calculateInverseDynamics + calculateMassMatrix (raw)", raw_calls),
     ]
     for _, fn in rows:   # warm up: the regressor's second model loads on its first call
         fn()

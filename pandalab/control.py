@@ -350,12 +350,16 @@ class AdaptiveController:
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         if self.coulomb is not None and np.any(self.coulomb < 0):
             raise ValueError(f"coulomb must be >= 0, got {self.coulomb}")
-        # A model that computes Y_m itself does it faster (PandaModel: in C++).
-        self.regressor = getattr(model, "payload_regressor", point_mass_regressor)
+        # A model that computes both terms itself does it faster (PandaModel: in C++).
+        self._terms = getattr(model, "adaptive_terms", self._model_and_kinematic_terms)
 
     def sliding(self, q, dq, q_d, dq_d) -> np.ndarray:
         r""":math:`s = \dot{\tilde q} + \Lambda\tilde q` [rad/s], shape (7,)."""
         return (dq - dq_d) + self.Lambda @ (q - q_d)
+
+    def _model_and_kinematic_terms(self, q, dq, dq_r, ddq_r) -> tuple[np.ndarray, np.ndarray]:
+        return (self.model.reference_torque(q, dq, dq_r, ddq_r),
+                point_mass_regressor(q, dq, dq_r, ddq_r))
 
     def damping_gain(self, q: np.ndarray) -> np.ndarray:
         r""":math:`K_D` at ``q`` [N m s/rad], shape (7, 7): constant or :math:`\kappa\hat M(q)`."""
@@ -373,9 +377,8 @@ class AdaptiveController:
         q_err, dq_err = q - q_d, dq - dq_d
         dq_r, ddq_r = dq_d - self.Lambda @ q_err, ddq_d - self.Lambda @ dq_err
         s = dq_err + self.Lambda @ q_err
-        Y = self.regressor(q, dq, dq_r, ddq_r)
-        tau = (self.model.reference_torque(q, dq, dq_r, ddq_r) + Y * self.m_hat
-               - self.damping_gain(q) @ s)
+        reference, Y = self._terms(q, dq, dq_r, ddq_r)
+        tau = reference + Y * self.m_hat - self.damping_gain(q) @ s
         if self.coulomb is not None:
             tau = tau + self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
         if self.adapt and (self.rest_speed == 0.0

@@ -228,6 +228,26 @@ class PandaModel(OwnsClient):
         return (self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body)
                 - self._reference_torque(q, dq, dq_r, ddq_r, self._body))
 
+    def adaptive_terms(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                       ddq_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`reference_torque` and :meth:`payload_regressor` together, in six
+        inverse-dynamics queries instead of nine: what the adaptive law needs each period.
+
+        Returns
+        -------
+        reference : ndarray, shape (7,)
+            [N m].
+        Y_m : ndarray, shape (7,)
+            [N m/kg].
+        """
+        q = self._q(q)
+        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
+        ddq_r = _rate(ddq_r, "ddq_r")
+        if self._unit_body is None:
+            self._unit_body = self._load(self.payload_mass + 1.0)
+        reference = self._reference_torque(q, dq, dq_r, ddq_r, self._body)
+        return reference, self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body) - reference
+
     def payload_dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""What one more kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
 

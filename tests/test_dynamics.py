@@ -134,3 +134,11 @@ def test_payload_regressor_is_the_torque_of_one_kilogram(rng):
                                        loaded.inverse_dynamics(q, dq, ddq), atol=1e-9)
             # The same from the loaded model: the arm's own terms cancel.
             np.testing.assert_allclose(loaded.payload_regressor(q, dq, dq, ddq), Y, atol=1e-9)
+
+
+def test_adaptive_terms_are_the_reference_torque_and_the_payload_regressor(model, rng):
+    q = random_configurations(rng, 1)[0]
+    dq, dq_r, ddq_r = rng.uniform(-1, 1, (3, 7))
+    reference, Y = model.adaptive_terms(q, dq, dq_r, ddq_r)
+    np.testing.assert_allclose(reference, model.reference_torque(q, dq, dq_r, ddq_r), atol=1e-12)
+    np.testing.assert_allclose(Y, model.payload_regressor(q, dq, dq_r, ddq_r), atol=1e-12)
