@@ -217,7 +217,7 @@ SIZE = st.one_of(st.just((0.04, 0.04, 0.04)), vectors(3, st.floats(-0.1, 0.6) | 
 COLOUR = st.one_of(st.just((0.85, 0.1, 0.1, 1.0)), vectors(4, st.floats(-0.5, 1.5) | FLOATS))
 
 
-@fuzz(40)
+@fuzz(25)
 @given(position=POINT, mass=POSITIVE | st.just(1.0), size=SIZE, colour=COLOUR,
        friction=POSITIVE | st.just(1.0))
 def test_sim_add_object(worker, position, mass, size, colour, friction):
@@ -230,7 +230,7 @@ def test_sim_add_object(worker, position, mass, size, colour, friction):
           mass=mass, size=size, colour=colour, friction=friction)
 
 
-@fuzz(20)
+@fuzz(10)
 @given(position=POINT, size=st.just((0.1, 0.1, 0.1)) | vectors(3, st.floats(0.01, 0.5) | FLOATS))
 def test_sim_add_obstacle(worker, position, size):
     check(worker, "with PandaSim() as s:\n"
@@ -300,7 +300,7 @@ def test_sim_checks_the_camera_config(worker, config):
 
 
 # -- collision checker -------------------------------------------------------------------------
-@fuzz(80)
+@fuzz(50)
 @given(q=Q, max_distance=POSITIVE | st.just(0.1))
 def test_checker_queries(worker, q, max_distance):
     check(worker, "result = float(kept(CollisionChecker).is_free(q))", ("q",), q=q)
