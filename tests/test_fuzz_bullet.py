@@ -171,7 +171,8 @@ def test_panda_model_queries(worker, q, dq, ddq, tau):
                  "result = kept(PandaModel).forward_dynamics(q, dq, tau)",
                  "result = kept(PandaModel).reference_torque(q, dq, dq, ddq)",
                  "result = kept(PandaModel).payload_regressor(q, dq, tau, ddq)",
-                 "result = kept(PandaModel).payload_dynamics(q, dq)"):
+                 "result = kept(PandaModel).payload_dynamics(q, dq)",
+                 "result = kept(PandaModel).adaptive_terms(q, dq, tau, ddq)"):
         check(worker, code, names, q=q, dq=dq, ddq=ddq, tau=tau)
 
 
