@@ -142,6 +142,9 @@ class TaskOptions:
     gui: bool = False
 
     def __post_init__(self):
+        for name in ("adaptive", "friction_compensation", "gui"):
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be True or False")
         _choice(self.model, "model", ("learned", "true"))
         _choice(self.friction, "friction", ("dry", "none"))
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
@@ -595,16 +598,18 @@ def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,
     if unknown:
         raise ValueError(f"unknown option(s) {', '.join(unknown)}; valid options are "
                          f"{', '.join(TaskOptions.__dataclass_fields__)}")
+    if progress is not None and not callable(progress):
+        raise ValueError(f"progress must be a callable taking a phase name, got {progress!r}")
     run = _PickAndPlace(xy, mass, int(seed), TaskOptions(**options), progress)
     start = time.perf_counter()
     reason = None
     try:
-        run.search()
-        run.pick()
-        run.place()
-    except _AbortError as failure:
-        reason = str(failure)
-    try:
+        try:
+            run.search()
+            run.pick()
+            run.place()
+        except _AbortError as failure:
+            reason = str(failure)
         return run.result(reason, time.perf_counter() - start)
-    finally:
+    finally:   # also when something raises: no PyBullet client outlives the run
         run.close()

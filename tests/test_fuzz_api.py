@@ -443,17 +443,12 @@ def test_pick_and_place_refuses_bad_arguments_before_simulating(no_simulation, k
     assert next(iter(kwargs)) in str(error.value)
 
 
-@pytest.mark.xfail(reason="task.TaskOptions does not check its bool fields: adaptive='no' "
-                   "and gui='no' are truthy strings (gui='no' opens a GUI)", strict=True)
 @pytest.mark.parametrize("option", ["adaptive", "friction_compensation", "gui"])
 def test_pick_and_place_refuses_non_bool_flags(no_simulation, option):
     with pytest.raises(ValueError, match=option):
         task.pick_and_place((0.5, -0.2), 1.0, **{option: "no"})
 
 
-@pytest.mark.xfail(reason="task.pick_and_place does not check that progress is callable: "
-                   "the TypeError comes at the first phase, after the simulation started",
-                   strict=True)
 def test_pick_and_place_refuses_a_progress_that_is_not_callable(no_simulation):
     with pytest.raises(ValueError, match="progress"):
         task.pick_and_place((0.5, -0.2), 1.0, progress="bar")

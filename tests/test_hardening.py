@@ -237,10 +237,6 @@ def test_a_failed_pick_and_place_leaves_no_client(monkeypatch):
     assert connected() == before
 
 
-@pytest.mark.xfail(reason="task.pick_and_place closes its clients only on a result: an "
-                   "exception from inside the run (here from the progress callback) "
-                   "propagates without run.close(), and the sim, checker and model stay "
-                   "connected while the traceback lives", strict=True)
 def test_an_exception_inside_pick_and_place_leaves_no_client():
     before = connected()
 
