@@ -27,6 +27,8 @@ parts:
   - caption: Integration
     chapters:
       - file: integration/index
+      - file: integration/pick-and-place
+      - file: integration/experiments
       - file: integration/faults
   - caption: Appendix
     chapters:

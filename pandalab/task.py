@@ -472,10 +472,7 @@ class _PickAndPlace:
                          f"rated payload of {self.options.rated_payload:.1f} kg; put back down")
 
     def _let_go(self) -> None:
-        self.sim.open_gripper()
-        self._hold(0.3)
-        self.controller.adapt = False
-        self.controller.m_hat = 0.0
+        self._release()
         self._straight(hand_down(kinematics.fk(self._q_reference())[:3, 3] + [0, 0, CLEARANCE]))
 
     def place(self) -> None:
@@ -500,12 +497,17 @@ class _PickAndPlace:
         self._hold(0.2)
         self._check_held("at the goal")
         self._enter("release")
-        self.sim.open_gripper()
-        self._hold(0.3)
-        self.controller.adapt = False
-        self.controller.m_hat = 0.0
+        self._release()
         self._enter("retreat")
         self._straight(T_place @ _lift(CLEARANCE))
+
+    def _release(self) -> None:
+        """Open the hand; from that instant the model carries no payload (keeping the
+        estimate would push the emptied hand up: 0.15 rad at 3 kg)."""
+        self.controller.adapt = False
+        self.controller.m_hat = 0.0
+        self.sim.open_gripper()
+        self._hold(0.3)
 
     def _check_held(self, where: str) -> None:
         if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:

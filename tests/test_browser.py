@@ -45,11 +45,11 @@ PAGES = (
     "modeling/learning-gravity.html",
     "perception-planning/rrt-and-trajectories.html",
     "control/lyapunov-design.html",
-    "integration/index.html",
+    "integration/pick-and-place.html",
     "appendix/api.html",
 )
 # meshcat replays opened on their own (they are also checked inside PAGES).
-REPLAYS = ("replays/rrt-transfer.html",)
+REPLAYS = ("replays/rrt-transfer.html", "replays/pick-and-place.html")
 
 ENV = "PANDALAB_HTML"
 CHROMIUM_FLAGS = (
