@@ -110,3 +110,29 @@ def check_finite_result(x: np.ndarray, what: str, inputs: str) -> np.ndarray:
     if not np.all(np.isfinite(x)):
         raise ValueError(f"{what} is not finite: {inputs} too large")
     return x
+
+
+def as_spd_matrix(K, name: str, n: int) -> np.ndarray:
+    """A gain as an (n, n) symmetric positive definite matrix, or ValueError.
+
+    ``K`` may be a scalar (times the identity), a diagonal of shape (n,), or a
+    full (n, n) matrix.
+    """
+    arr = np.asarray(K, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape == (n,):
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar, shape ({n},) or ({n}, {n}), "
+                         f"got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(arr).max())):
+        raise ValueError(f"{name} must be symmetric, got {name} - {name}^T with largest entry "
+                         f"{np.abs(arr - arr.T).max():.3g}")
+    smallest = float(np.linalg.eigvalsh(arr).min())
+    if smallest <= 0:
+        raise ValueError(f"{name} must be positive definite, got smallest eigenvalue "
+                         f"{smallest:.3g} <= 0")
+    return arr

@@ -46,7 +46,7 @@ from typing import Protocol
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_vector
+from pandalab._checks import as_positive, as_spd_matrix, as_vector
 from pandalab.dynamics import Q_TOLERANCE
 from pandalab.kinematics import jacobian_and_derivative
 
@@ -88,24 +88,7 @@ def as_gain(K, name: str, n: int = N) -> np.ndarray:
     array([[1., 0.],
            [0., 2.]])
     """
-    arr = np.asarray(K, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape == (n,):
-        arr = np.diag(arr)
-    if arr.shape != (n, n):
-        raise ValueError(f"{name} must be a scalar or of shape ({n},) or ({n}, {n}), "
-                         f"got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} has entries that are not finite")
-    if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
-        raise ValueError(f"{name} must be symmetric (max |K - K^T| = "
-                         f"{np.abs(arr - arr.T).max():.3g})")
-    smallest = float(np.linalg.eigvalsh(arr).min())
-    if smallest <= 0:
-        raise ValueError(f"{name} must be positive definite: its smallest eigenvalue is "
-                         f"{smallest:.3g}, not > 0")
-    return arr
+    return as_spd_matrix(K, name, n)
 
 
 PD_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)

@@ -61,7 +61,7 @@ import pybullet as p
 import sympy as sp
 from sympy.simplify.fu import TR10i
 
-from pandalab._checks import as_count, as_positive, as_vector
+from pandalab._checks import as_count, as_positive, as_spd_matrix, as_vector
 from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 
@@ -1418,22 +1418,9 @@ def _gain_values(name: str, value, S: sp.MatrixBase) -> dict[sp.Symbol, float]:
     """Numbers for the symbols of gain S: a positive scalar (times I), a (k,) diagonal,
     or a (k, k) symmetric positive definite matrix (diagonal where S is)."""
     k = S.shape[0]
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = as_positive(arr, name) * np.eye(k)
-    elif arr.shape == (k,):
-        arr = np.diag(arr)
-    if arr.shape != (k, k):
-        raise ValueError(f"{name} must be a scalar, shape ({k},) or ({k}, {k}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or inf")
-    if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * max(1.0, np.abs(arr).max())):
-        raise ValueError(f"{name} must be symmetric, got {name} - {name}^T with largest entry "
-                         f"{np.abs(arr - arr.T).max():.3g}")
-    smallest = float(np.linalg.eigvalsh(arr).min())
-    if smallest <= 0:
-        raise ValueError(f"{name} must be positive definite, got smallest eigenvalue "
-                         f"{smallest:.3g} <= 0")
+    if np.ndim(value) == 0:
+        as_positive(value, name)
+    arr = as_spd_matrix(value, name, k)
     off = [(i, j) for i in range(k) for j in range(k) if S[i, j] == 0 and arr[i, j] != 0]
     if off:
         raise ValueError(f"{name} must be diagonal here; {name}[{off[0][0]}, {off[0][1]}] = "

@@ -45,9 +45,9 @@ def test_as_gain_accepts_scalar_diagonal_and_matrix():
 
 @pytest.mark.parametrize(("K", "match"), [
     (np.array([[1.0, 0.3], [0.0, 1.0]]), "K_D must be symmetric"),
-    (np.array([[1.0, 2.0], [2.0, 1.0]]), "smallest eigenvalue is -1"),
-    ([1.0, 0.0], "smallest eigenvalue is 0"),
-    ([1.0, np.nan], "not finite"),
+    (np.array([[1.0, 2.0], [2.0, 1.0]]), "smallest eigenvalue -1"),
+    ([1.0, 0.0], "smallest eigenvalue 0"),
+    ([1.0, np.nan], "contains NaN or inf"),
     (np.ones(3), r"shape \(3,\)"),
 ])
 def test_as_gain_rejects_what_is_not_spd(K, match):
