@@ -136,3 +136,42 @@ def as_spd_matrix(K, name: str, n: int) -> np.ndarray:
         raise ValueError(f"{name} must be positive definite, got smallest eigenvalue "
                          f"{smallest:.3g} <= 0")
     return arr
+
+
+def as_int_in(n, name: str, lower: int, upper: int) -> int:
+    """Return ``n`` as an int in [lower, upper] or raise ValueError saying the range."""
+    if (isinstance(n, bool) or not isinstance(n, int | np.integer)
+            or not lower <= n <= upper):
+        raise ValueError(f"{name} = {n!r} must be an integer in [{lower}, {upper}]")
+    return int(n)
+
+
+def as_float_in(x, name: str, lower: float, upper: float, unit: str = "",
+                open_lower: bool = False, open_upper: bool = False) -> float:
+    """Return ``x`` as a finite float in the interval, or ValueError naming it and the range.
+
+    ``open_lower`` / ``open_upper`` exclude the ends: ``(lower, upper)`` and so on.
+    """
+    try:
+        value = float(x)
+    except (TypeError, ValueError):
+        value = math.nan
+    above = value > lower if open_lower else value >= lower
+    below = value < upper if open_upper else value <= upper
+    if not (math.isfinite(value) and above and below):
+        left, right = "(" if open_lower else "[", ")" if open_upper else "]"
+        shown = value if math.isfinite(value) or not isinstance(x, str) else repr(x)
+        raise ValueError(f"{name} = {shown}{' ' + unit if unit else ''} is outside "
+                         f"{left}{lower}, {upper}{right}")
+    return value
+
+
+MIN_STD = 1e-12
+"""Smallest standard deviation a filter accepts. Its square (1e-24) is a normal float
+far above underflow (a std of 1e-300 squares to exactly 0), so a covariance built
+from it stays invertible; no real sensor is anywhere near that precise."""
+
+
+def as_std(x, name: str, upper: float) -> float:
+    """A standard deviation in [:data:`MIN_STD`, upper], or ValueError naming it."""
+    return as_float_in(x, name, MIN_STD, upper)

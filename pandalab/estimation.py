@@ -35,10 +35,15 @@ from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
 from scipy import stats
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_vector
+from pandalab._checks import MIN_STD, as_float_in, as_positive, as_std, as_vector
 from pandalab.perception import Detection, project, project_jacobian
 
 N = robot.N_JOINTS
+
+SMALLEST_STD = MIN_STD
+"""Smallest standard deviation the filters accept (1e-12): its square, 1e-24, is a
+normal float far from underflow (1e-300 squares to exactly 0, a singular innovation
+covariance), and no real sensor is anywhere near as precise."""
 
 
 MAX_REJECTIONS = 20
@@ -65,7 +70,9 @@ class JointFilter:
     dt : float
         Filter period [s], the control period.
     sigma_q : float
-        Standard deviation of the position readings [rad] (R = sigma_q^2 I).
+        Standard deviation of the position readings [rad] (R = sigma_q^2 I), in
+        [:data:`SMALLEST_STD`, 1] (a smaller one squares to a covariance that is
+        singular, or zero). The other standard deviations have the same floor.
     model : object with ``forward_dynamics(q, dq, tau)``, optional
         The robot's model (:class:`~pandalab.dynamics.PandaModel` or a learned
         one); None gives the constant-velocity filter.
@@ -100,12 +107,14 @@ class JointFilter:
                  q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
                  gate: float | None = None):
         self.dt = as_positive(dt, "dt", 1.0)
-        self.sigma_q = as_positive(sigma_q, "sigma_q", 1.0)
+        # Each std at least MIN_STD: its square must not underflow to 0, which would
+        # make R, and with it the innovation covariance, singular.
+        self.sigma_q = as_std(sigma_q, "sigma_q", 1.0)
         self.model = model
         default_acc = 0.5 if model is not None else 20.0
-        self.sigma_acc = as_positive(default_acc if sigma_acc is None else sigma_acc,
-                                     "sigma_acc", 1e4)
-        self.sigma_dq = None if sigma_dq is None else as_positive(sigma_dq, "sigma_dq", 10.0)
+        self.sigma_acc = as_std(default_acc if sigma_acc is None else sigma_acc,
+                                "sigma_acc", 1e4)
+        self.sigma_dq = None if sigma_dq is None else as_std(sigma_dq, "sigma_dq", 10.0)
         self.limits = robot.joint_limits()
         q0 = robot.Q_READY if q0 is None else as_vector(q0, "q0", N)
         dq0 = np.zeros(N) if dq0 is None else as_vector(dq0, "dq0", N)
@@ -204,16 +213,18 @@ class LandmarkFilter:
         Standard deviation of the detected centroid [px].
     sigma_depth : float
         Standard deviation of the detected depth [m].
+
+    Every standard deviation is at least :data:`SMALLEST_STD`.
     """
 
     def __init__(self, p0: np.ndarray, sigma_p0: float = 0.05, *, sigma_pixel: float = 1.0,
                  sigma_depth: float = 0.01):
         self.ekf = ExtendedKalmanFilter(dim_x=3, dim_z=3)
         self.ekf.x = as_vector(p0, "p0", 3).reshape(-1, 1).copy()
-        self.ekf.P = np.eye(3) * as_positive(sigma_p0, "sigma_p0", 10.0) ** 2
+        self.ekf.P = np.eye(3) * as_std(sigma_p0, "sigma_p0", 10.0) ** 2
         self.ekf.Q = np.zeros((3, 3))  # the object does not move while it is looked for
-        self.ekf.R = np.diag([as_positive(sigma_pixel, "sigma_pixel", 100.0) ** 2] * 2
-                             + [as_positive(sigma_depth, "sigma_depth", 1.0) ** 2])
+        self.ekf.R = np.diag([as_std(sigma_pixel, "sigma_pixel", 100.0) ** 2] * 2
+                             + [as_std(sigma_depth, "sigma_depth", 1.0) ** 2])
         self.n_updates = 0
 
     @property
@@ -231,10 +242,12 @@ class LandmarkFilter:
         """Fuse one detection seen from the camera pose ``T_world_camera``.
 
         Returns False (and changes nothing) for ``None``: no detection is not a
-        measurement.
+        measurement. A detection with a non-finite ``u`` or ``v``, or a depth
+        outside (0, 1000] m, raises ValueError: it would make the estimate NaN.
         """
         if detection is None:
             return False
+        _check_detection(detection)
         def h(x):
             return project(x[:, 0], K, T_world_camera).reshape(-1, 1)
 
@@ -245,3 +258,15 @@ class LandmarkFilter:
         self.ekf.update(detection.z.reshape(-1, 1), HJacobian=H, Hx=h)
         self.n_updates += 1
         return True
+
+
+def _check_detection(detection) -> None:
+    """ValueError unless ``detection`` is a Detection with finite u, v and depth > 0."""
+    if not isinstance(detection, Detection):
+        raise ValueError(f"detection must be a pandalab.perception.Detection or None, got "
+                         f"{type(detection).__name__}")
+    for name in ("u", "v"):
+        value = getattr(detection, name)
+        if not np.isfinite(value):
+            raise ValueError(f"detection.{name} = {value} px is not finite")
+    as_float_in(detection.depth, "detection.depth", 0.0, 1e3, "m", open_lower=True)

@@ -30,7 +30,14 @@ import numpy as np
 import pybullet as p
 
 from pandalab import robot
-from pandalab._checks import as_joint_vector, as_positive, as_vector
+from pandalab._checks import (
+    as_float_in,
+    as_int_in,
+    as_joint_vector,
+    as_positive,
+    as_seed,
+    as_vector,
+)
 from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
 from pandalab.friction import JointFriction
@@ -48,6 +55,15 @@ TABLE_SIZE = (1.3, 1.6, 0.05)
 """Table extent along x, y, z [m]; its top is the plane z = 0."""
 TABLE_CENTRE = (0.35, 0.0, -0.025)
 
+MAX_IMAGE_SIDE = 4096
+"""Largest camera width or height [px]: TinyRenderer allocates the whole frame, and a
+10^5 x 10^5 image makes PyBullet abort (out of memory) instead of raising."""
+MAX_SOLVER_ITERATIONS = 10_000
+"""Most constraint-solver iterations per step (the default is 50; 10^4 already makes
+one step take about a second)."""
+MAX_OBSTACLE_EDGE = 10.0
+"""Longest edge of an obstacle [m]: ten times the robot's reach."""
+
 GRASP_FORCE = 70.0
 """Default squeezing force of the hand [N], the Franka Hand's continuous force."""
 FINGER_SPEED = 0.1
@@ -59,6 +75,9 @@ class CameraConfig:
     """The eye-in-hand RGB-D camera.
 
     Mounted at :data:`pandalab.robot.T_HAND_CAMERA`, looking along the hand's z.
+    Checked when built (ValueError naming the field): ``width`` and ``height``
+    integers in [1, :data:`MAX_IMAGE_SIDE`], ``fov_vertical_deg`` in (0, 180),
+    ``0 < near <= 10`` and ``near < far <= 1000`` [m], noise levels >= 0.
     """
 
     width: int = 160                  # [px]
@@ -68,6 +87,17 @@ class CameraConfig:
     far: float = 2.0                  # [m]
     depth_noise_std: float = 0.0      # Gaussian noise on metric depth [m]
     rgb_noise_std: float = 0.0        # Gaussian noise on colour [0..255 levels]
+
+    def __post_init__(self):
+        # Checked here, once: PyBullet turns a bad size into an abort, near = 0 into inf depth.
+        for name in ("width", "height"):
+            as_int_in(getattr(self, name), name, 1, MAX_IMAGE_SIDE)
+        as_float_in(self.fov_vertical_deg, "fov_vertical_deg", 0.0, 180.0, "deg",
+                    open_lower=True, open_upper=True)
+        as_float_in(self.near, "near", 0.0, 10.0, "m", open_lower=True)
+        as_float_in(self.far, "far", self.near, 1e3, "m", open_lower=True)
+        as_float_in(self.depth_noise_std, "depth_noise_std", 0.0, 1.0, "m")
+        as_float_in(self.rgb_noise_std, "rgb_noise_std", 0.0, 255.0)
 
     def intrinsics(self) -> np.ndarray:
         r"""Pinhole intrinsics :math:`K`, shape (3, 3) [px].
@@ -188,6 +218,14 @@ WEAK_GRIP = 1.0
 """Squeezing force of the hand after ``Faults.slip_after`` [N]."""
 
 
+def _as_edges(size, upper: float) -> np.ndarray:
+    """A box's edge lengths as a (3,) array, each in (0, upper] [m], or ValueError."""
+    edges = as_vector(size, "size", 3)
+    for i, edge in enumerate(edges):
+        as_float_in(edge, f"size[{i}]", 0.0, upper, "m", open_lower=True)
+    return edges
+
+
 def _as_friction(friction: str | JointFriction | None) -> JointFriction:
     if isinstance(friction, JointFriction):
         return friction
@@ -207,7 +245,8 @@ class PandaSim(OwnsClient):
         Joint friction; names take the default levels of
         :meth:`pandalab.friction.JointFriction.from_name`.
     seed : int, optional
-        Seed of the sensor noise.
+        Seed of the sensor noise and the faults, a non-negative integer (None:
+        fresh entropy, not repeatable).
     joint_noise_std : float
         Standard deviation of the joint position readings [rad].
     velocity_noise_std : float
@@ -217,8 +256,8 @@ class PandaSim(OwnsClient):
     table : bool
         Put the table (top at z = 0) under the robot.
     solver_iterations : int
-        Constraint-solver iterations per step (dry friction on 7 coupled joints
-        needs at least 5).
+        Constraint-solver iterations per step, in [1, :data:`MAX_SOLVER_ITERATIONS`]
+        (dry friction on 7 coupled joints needs at least 5).
     faults : Faults, optional
         Faults to inject (:class:`Faults`); what they did is in ``fault_log``.
 
@@ -246,16 +285,24 @@ class PandaSim(OwnsClient):
         if not isinstance(self.faults, Faults):
             raise ValueError(f"faults must be a pandalab.sim.Faults, got {type(faults).__name__}")
         self.fault_log = FaultLog()
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(None if seed is None else as_seed(seed))
+        solver_iterations = as_int_in(solver_iterations, "solver_iterations", 1,
+                                      MAX_SOLVER_ITERATIONS)
+        if camera is not None and not isinstance(camera, CameraConfig):
+            raise ValueError(f"camera must be a pandalab.sim.CameraConfig, got "
+                             f"{type(camera).__name__}")
         self.limits = robot.joint_limits()
         self._client = p.connect(p.GUI if gui else p.DIRECT)
         self._objects: list[int] = []
+        self._bodies: set[int] = set()     # every id object_pose accepts
         self.t = 0.0
         self.tau_commanded = np.zeros(robot.N_JOINTS)
         self.payload_mass = 0.0
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self._configure_engine(solver_iterations)
         self.body = self._load_panda()
+        self._bodies.add(self.body)
+        self._n_links = p.getNumJoints(self.body, physicsClientId=self._client)
         self.table = None
         if table:
             self.table = self.add_obstacle(TABLE_CENTRE, TABLE_SIZE, (0.55, 0.45, 0.35, 1.0))
@@ -269,7 +316,7 @@ class PandaSim(OwnsClient):
         c = self._client
         p.setGravity(*robot.GRAVITY, physicsClientId=c)
         p.setTimeStep(self.dt, physicsClientId=c)
-        p.setPhysicsEngineParameter(numSolverIterations=int(solver_iterations),
+        p.setPhysicsEngineParameter(numSolverIterations=solver_iterations,
                                     solverResidualThreshold=0.0, physicsClientId=c)
 
     def _load_panda(self) -> int:
@@ -456,15 +503,17 @@ class PandaSim(OwnsClient):
     # -- objects ------------------------------------------------------------
     def _add_box(self, position, size, colour, mass: float) -> int:
         c = self.client
-        half = (as_vector(size, "size", 3) / 2).tolist()
+        half = (_as_edges(size, MAX_OBSTACLE_EDGE) / 2).tolist()
         colour = as_vector(colour, "colour", 4)
         if np.any((colour < 0) | (colour > 1)):
             raise ValueError(f"colour must be RGBA in [0, 1], got {colour}")
         shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
         visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=colour.tolist(),
                                      physicsClientId=c)
-        return p.createMultiBody(mass, shape, visual, as_vector(position, "position", 3).tolist(),
+        body = p.createMultiBody(mass, shape, visual, as_vector(position, "position", 3).tolist(),
                                  physicsClientId=c)
+        self._bodies.add(body)
+        return body
 
     def add_object(self, position: np.ndarray, mass: float,
                    size: tuple[float, float, float] = (0.04, 0.04, 0.04),
@@ -486,9 +535,7 @@ class PandaSim(OwnsClient):
             Coulomb friction coefficient of its surfaces.
         """
         mass = as_positive(mass, "mass", 10.0)
-        size_arr = as_vector(size, "size", 3)
-        if np.any((size_arr <= 0) | (size_arr > 0.5)):
-            raise ValueError(f"size must have edges in (0, 0.5] m, got {size_arr}")
+        size_arr = _as_edges(size, 0.5)
         body = self._add_box(position, size_arr, colour, mass)
         # Uniform solid box; passed with the mass so Bullet keeps it (it recomputes otherwise).
         inertia = mass / 12 * np.array([size_arr[1] ** 2 + size_arr[2] ** 2,
@@ -503,16 +550,31 @@ class PandaSim(OwnsClient):
 
     def add_obstacle(self, position: np.ndarray, size: tuple[float, float, float],
                      colour: tuple[float, float, float, float] = (0.5, 0.5, 0.55, 1.0)) -> int:
-        """Add a fixed box (an obstacle) and return its PyBullet body id."""
+        """Add a fixed box (an obstacle) and return its PyBullet body id.
+
+        ``size`` holds its edge lengths [m], each in (0, :data:`MAX_OBSTACLE_EDGE`].
+        """
         return self._add_box(position, size, colour, mass=0.0)
 
     def object_pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
-        """True pose of a body: position (3,) [m] and quaternion (4,) xyzw."""
+        """True pose of a body: position (3,) [m] and quaternion (4,) xyzw.
+
+        ``body`` is an id this simulator gave out (the robot's ``body``, the table,
+        an obstacle or an object); any other raises ValueError.
+        """
+        if isinstance(body, bool) or body not in self._bodies:
+            raise ValueError(f"body = {body!r} is not a body of this simulation; valid ids "
+                             f"are {sorted(self._bodies)}")
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
         return np.array(pos), np.array(quat)
 
     def link_pose(self, link: int) -> np.ndarray:
-        """True world pose of a robot link's URDF frame, (4, 4)."""
+        """True world pose of a robot link's URDF frame, (4, 4).
+
+        ``link`` is a PyBullet link index of the Panda, in [0, 11] (e.g.
+        :data:`HAND_LINK`, :data:`GRASP_LINK`).
+        """
+        link = as_int_in(link, "link", 0, self._n_links - 1)
         state = p.getLinkState(self.body, link, computeForwardKinematics=True,
                                physicsClientId=self.client)
         T = np.eye(4)

@@ -4,7 +4,14 @@ from scipy import stats
 
 from pandalab import kinematics, perception, robot
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import MAX_REJECTIONS, JointFilter, LandmarkFilter, gate_threshold
+from pandalab.estimation import (
+    MAX_REJECTIONS,
+    SMALLEST_STD,
+    JointFilter,
+    LandmarkFilter,
+    gate_threshold,
+)
+from pandalab.perception import Detection
 from pandalab.sim import CameraConfig, PandaSim
 
 
@@ -122,3 +129,51 @@ def test_the_gate_gives_way_after_too_many_rejections():
     moved = robot.Q_READY + 0.05               # the arm really is elsewhere
     accepted = [f.update(moved) for _ in range(MAX_REJECTIONS + 1)]
     assert accepted[:MAX_REJECTIONS] == [False] * MAX_REJECTIONS and accepted[-1]
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"sigma_q": 1e-300}, r"sigma_q = 1e-300 is outside \[1e-12, 1.0\]"),
+    ({"sigma_q": 0.0}, r"sigma_q = 0.0 is outside \[1e-12, 1.0\]"),
+    ({"sigma_acc": 1e-200}, r"sigma_acc = 1e-200 is outside \[1e-12, 10000.0\]"),
+    ({"sigma_dq": 1e-20}, r"sigma_dq = 1e-20 is outside \[1e-12, 10.0\]"),
+])
+def test_joint_filter_refuses_a_std_whose_square_vanishes(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        JointFilter(1e-3, **{"sigma_q": 1e-3, **kwargs})
+
+
+@pytest.mark.parametrize("sigma_dq", [None, SMALLEST_STD])
+def test_the_smallest_std_keeps_the_filter_finite(sigma_dq):
+    # The floor itself: the innovation covariance stays invertible, the estimate finite.
+    assert SMALLEST_STD**2 > 0
+    f = JointFilter(1e-3, SMALLEST_STD, sigma_dq=sigma_dq)
+    for _ in range(5):
+        f.predict(np.zeros(7))
+        assert f.update(robot.Q_READY + 1.0, None if sigma_dq is None else np.zeros(7))
+    assert np.isfinite(f.q).all() and np.isfinite(f.P).all()
+    np.testing.assert_allclose(f.q, robot.Q_READY + 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"sigma_p0": 0.0}, r"sigma_p0 = 0.0 is outside \[1e-12, 10.0\]"),
+    ({"sigma_pixel": 1e-100}, r"sigma_pixel = 1e-100 is outside \[1e-12, 100.0\]"),
+    ({"sigma_depth": 1e-13}, r"sigma_depth = 1e-13 is outside \[1e-12, 1.0\]"),
+])
+def test_landmark_filter_refuses_a_std_whose_square_vanishes(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        LandmarkFilter([0.0, 0.0, 1.0], **kwargs)
+
+
+@pytest.mark.parametrize(("detection", "match"), [
+    (Detection(np.nan, 60.0, 1.0, 10, None), r"detection.u = nan px is not finite"),
+    (Detection(80.0, np.inf, 1.0, 10, None), r"detection.v = inf px is not finite"),
+    (Detection(80.0, 60.0, np.nan, 10, None),
+     r"detection.depth = nan m is outside \(0.0, 1000.0\]"),
+    (Detection(80.0, 60.0, -1.0, 10, None), r"detection.depth = -1.0 m is outside"),
+    ((80.0, 60.0, 1.0), r"detection must be a pandalab.perception.Detection or None, got tuple"),
+])
+def test_landmark_filter_refuses_a_detection_it_cannot_fuse(detection, match):
+    f = LandmarkFilter([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match=match):
+        f.update(detection, CameraConfig().intrinsics(), np.eye(4))
+    assert f.n_updates == 0 and np.array_equal(f.p, [0.0, 0.0, 1.0])

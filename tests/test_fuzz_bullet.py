@@ -241,8 +241,6 @@ def test_sim_add_obstacle(worker, position, size):
           ("position", "size"), position=position, size=size)
 
 
-@pytest.mark.xfail(reason="sim.PandaSim.add_obstacle does not check size: zero, negative and "
-                   "1e300 edges are passed to Bullet and accepted", strict=True)
 @pytest.mark.parametrize("size", [(0.0, 0.1, 0.1), (-1.0, 1.0, 1.0), (1e300, 1.0, 1.0)])
 def test_sim_refuses_obstacles_without_a_size(worker, size):
     assert not check(worker, "with PandaSim() as s:\n"
@@ -264,24 +262,17 @@ def test_sim_construction(worker, dt, friction, seed, noise):
           dt=dt, friction=friction, seed=seed, noise=noise)
 
 
-@pytest.mark.xfail(reason="sim.PandaSim(seed=...) passes a bad seed to numpy: 'expected "
-                   "non-negative integer' (-1) and a TypeError ('a', 2.5) name no argument",
-                   strict=True)
 @pytest.mark.parametrize("seed", [-1, "a", 2.5])
 def test_sim_names_a_bad_seed(worker, seed):
     check(worker, "PandaSim(seed=seed)", ("seed",), seed=seed)
 
 
-@pytest.mark.xfail(reason="sim.PandaSim(solver_iterations=...) is not checked: 0 and -5 are "
-                   "accepted, nan and 10**12 raise errors that name no argument", strict=True)
 @pytest.mark.parametrize("iterations", [0, -5, float("nan"), 10**12])
 def test_sim_checks_solver_iterations(worker, iterations):
     assert not check(worker, "PandaSim(solver_iterations=n).close()", ("solver_iterations",),
                      n=iterations)
 
 
-@pytest.mark.xfail(reason="sim.PandaSim.object_pose and link_pose pass unknown ids to "
-                   "PyBullet: pybullet.error or TypeError instead of ValueError", strict=True)
 @pytest.mark.parametrize("code", ["kept(PandaSim).object_pose(12345)",
                                   "kept(PandaSim).link_pose(99)",
                                   "kept(PandaSim).link_pose(-5)"])
@@ -289,9 +280,6 @@ def test_sim_names_unknown_bodies_and_links(worker, code):
     check(worker, code, ("body", "link"))
 
 
-@pytest.mark.xfail(reason="sim.CameraConfig is not checked: near = 0 gives non-finite depth, "
-                   "a 10^5 x 10^5 image segfaults PyBullet (b3AlignedObjectArray out of memory)",
-                   strict=True)
 @pytest.mark.parametrize("config", [dict(near=0.0), dict(width=0), dict(fov_vertical_deg=-10.0),
                                     dict(width=100_000, height=100_000)])
 def test_sim_checks_the_camera_config(worker, config):
@@ -372,7 +360,7 @@ def test_adaptive_controller(worker, q, dq, q_d, dq_d, ddq_d, dt, gamma, m_hat, 
 # -- estimation --------------------------------------------------------------------------------
 @fuzz(50)
 @given(dt=POSITIVE | st.just(1e-3),
-       sigma_q=(POSITIVE | st.just(1e-3)).filter(lambda s: not 0 < s < 1e-100),   # xfail below
+       sigma_q=POSITIVE | st.just(1e-3),
        q0=st.none() | Q,
        tau=DQ | vectors(N), z=Q, with_model=st.booleans())
 def test_joint_filter(worker, dt, sigma_q, q0, tau, z, with_model):
@@ -386,9 +374,6 @@ def test_joint_filter(worker, dt, sigma_q, q0, tau, z, with_model):
           tau=tau, z=z, with_model=with_model)
 
 
-@pytest.mark.xfail(reason="estimation.JointFilter: sigma_q = 1e-300 passes its check, "
-                   "sigma_q**2 = 0 makes the innovation covariance singular (LinAlgError "
-                   "at the first update)", strict=True)
 def test_joint_filter_with_a_tiny_sigma(worker):
     check(worker, "f = JointFilter(1e-3, 1e-300); f.update(robot.Q_READY + 1.0); result = f.q",
           ("sigma_q",))
@@ -406,9 +391,6 @@ def test_landmark_filter(worker, p0, u, v, depth, K, T):
           p0=p0, u=u, v=v, depth=depth, K=K, T=T)
 
 
-@pytest.mark.xfail(reason="sim.CameraConfig / perception.Detection: a Detection with NaN "
-                   "u is fused by estimation.LandmarkFilter.update into a NaN estimate",
-                   strict=True)
 def test_landmark_filter_refuses_a_nan_detection(worker):
     check(worker, "f = LandmarkFilter([0.0, 0.0, 1.0])\n"
               "f.update(Detection(np.nan, 60.0, 1.0, 10, None), CameraConfig().intrinsics(),\n"

@@ -278,6 +278,76 @@ def test_bad_options_are_rejected(kwargs, match):
         PandaSim(**kwargs)
 
 
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"seed": -1}, r"seed must be a non-negative integer, got -1"),
+    ({"seed": "a"}, r"seed must be a non-negative integer, got 'a'"),
+    ({"seed": 2.5}, r"seed must be a non-negative integer, got 2.5"),
+    ({"solver_iterations": 0}, r"solver_iterations = 0 must be an integer in \[1, 10000\]"),
+    ({"solver_iterations": -5}, r"solver_iterations = -5 must be an integer in \[1, 10000\]"),
+    ({"solver_iterations": float("nan")}, r"solver_iterations = nan must be an integer in"),
+    ({"solver_iterations": 10**12}, r"solver_iterations = 1000000000000 must be an integer"),
+    ({"camera": "hand"}, r"camera must be a pandalab.sim.CameraConfig, got str"),
+])
+def test_bad_seeds_and_solver_settings_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PandaSim(**kwargs)
+
+
+@pytest.mark.parametrize("seed", [None, 0, 7, np.int64(3), 2**40])
+def test_good_seeds_are_taken(seed):
+    with PandaSim(seed=seed, solver_iterations=np.int64(20)) as sim:
+        sim.step(np.zeros(7))
+
+
+@pytest.mark.parametrize(("size", "match"), [
+    ((0.0, 0.1, 0.1), r"size\[0\] = 0.0 m is outside \(0.0, 10.0\]"),
+    ((0.1, -1.0, 1.0), r"size\[1\] = -1.0 m is outside \(0.0, 10.0\]"),
+    ((0.1, 0.1, 1e300), r"size\[2\] = 1e\+300 m is outside \(0.0, 10.0\]"),
+    ((0.1, np.nan, 0.1), r"size\[1\] = nan is not finite"),
+])
+def test_obstacles_need_a_size(size, match):
+    with PandaSim() as sim:
+        with pytest.raises(ValueError, match=match):
+            sim.add_obstacle([0.5, 0.0, 0.2], size)
+        sim.add_obstacle([0.5, 0.0, 0.2], (10.0, 0.1, 0.1))      # the bound itself is fine
+
+
+def test_unknown_bodies_and_links_are_named_with_the_valid_ones():
+    with PandaSim() as sim:
+        box = sim.add_object([0.5, 0.0, 0.02], 0.2)
+        valid = sorted([sim.body, sim.table, box])
+        with pytest.raises(ValueError, match=rf"body = 12345 is not a body of this "
+                           rf"simulation; valid ids are \[{', '.join(map(str, valid))}\]"):
+            sim.object_pose(12345)
+        with pytest.raises(ValueError, match="body = True"):
+            sim.object_pose(True)
+        for link in (99, -5, 1.5):
+            with pytest.raises(ValueError, match=rf"link = {link} must be an integer in "
+                               r"\[0, 11\]"):
+                sim.link_pose(link)
+        for body in valid:
+            assert np.isfinite(sim.object_pose(body)[0]).all()
+        assert np.isfinite(sim.link_pose(11)).all() and np.isfinite(sim.link_pose(0)).all()
+
+
+@pytest.mark.parametrize(("config", "match"), [
+    ({"width": 0}, r"width = 0 must be an integer in \[1, 4096\]"),
+    ({"height": 100_000}, r"height = 100000 must be an integer in \[1, 4096\]"),
+    ({"width": 160.0}, r"width = 160.0 must be an integer"),
+    ({"fov_vertical_deg": -10.0}, r"fov_vertical_deg = -10.0 deg is outside \(0.0, 180.0\)"),
+    ({"fov_vertical_deg": 180.0}, r"fov_vertical_deg = 180.0 deg is outside \(0.0, 180.0\)"),
+    ({"near": 0.0}, r"near = 0.0 m is outside \(0.0, 10.0\]"),
+    ({"near": np.nan}, r"near = nan m is outside"),
+    ({"far": 0.01}, r"far = 0.01 m is outside \(0.02, 1000.0\]"),
+    ({"near": 0.5, "far": 0.5}, r"far = 0.5 m is outside \(0.5, 1000.0\]"),
+    ({"depth_noise_std": -0.1}, r"depth_noise_std = -0.1 m is outside \[0.0, 1.0\]"),
+    ({"rgb_noise_std": np.inf}, r"rgb_noise_std = inf is outside \[0.0, 255.0\]"),
+])
+def test_camera_config_is_checked_when_built(config, match):
+    with pytest.raises(ValueError, match=match):
+        CameraConfig(**config)
+
+
 def test_sims_do_not_leak_physics_clients():
     code = ("import pybullet as p\nfrom pandalab.sim import PandaSim\n"
             "for _ in range(20):\n    with PandaSim() as s: pass\n"
