@@ -11,9 +11,6 @@ import sys
 
 import pytest
 
-BANNER = ("pybullet's import banner ('pybullet build time: ...') is a second line on stderr: "
-          "__main__ imports pybullet (through task/pretrained) before it rejects the argument")
-
 
 def _run(*args: str, cwd) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "pandalab", *args], capture_output=True,
@@ -31,15 +28,12 @@ def _run(*args: str, cwd) -> subprocess.CompletedProcess:
     (["demo", "--colour", "red"], "--colour"),
     (["fly"], "fly"),
     ([], "command"),
-    pytest.param(["demo", "--x", "nan"], "object_xy",
-                 marks=pytest.mark.xfail(reason=BANNER, strict=True)),
-    pytest.param(["demo", "--y", "5"], "object_xy",
-                 marks=pytest.mark.xfail(reason=BANNER, strict=True)),
-    pytest.param(["demo", "--seed", "-1"], "seed",
-                 marks=pytest.mark.xfail(reason=BANNER + "; and the tqdm bar is drawn before "
-                                         "pick_and_place rejects the seed", strict=True)),
-    pytest.param(["train", "--seed", "-1", "--out", "{tmp}"], "seed",
-                 marks=pytest.mark.xfail(reason=BANNER, strict=True)),
+    # pybullet's import banner would be a second line: these are refused before it
+    # is imported, or with it imported quietly.
+    (["demo", "--x", "nan"], "object_xy[0] = nan is not finite"),
+    (["demo", "--y", "5"], "object_xy[1] = 5.000 m (y) is outside [-0.30, -0.10]"),
+    (["demo", "--seed", "-1"], "--seed must be a non-negative integer, got -1"),
+    (["train", "--seed", "-1", "--out", "{tmp}"], "--seed must be a non-negative integer"),
 ])
 def test_bad_arguments_exit_2_with_one_line(tmp_path, args, name):
     args = [a.replace("{tmp}", str(tmp_path / "out")) for a in args]
@@ -50,3 +44,13 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, name):
     assert len(lines) == 1, lines
     assert lines[0].startswith("python -m pandalab") and "error:" in lines[0], lines[0]
     assert name in lines[0], lines[0]
+    assert not (tmp_path / "out").exists()      # nothing was written either
+
+
+def test_pybullet_is_imported_without_its_banner():
+    code = ("import sys\nfrom pandalab.__main__ import _import_pybullet_quietly\n"
+            "_import_pybullet_quietly()\nimport pybullet\nprint('after', file=sys.stderr)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == "after\n" and result.stdout == ""
