@@ -133,9 +133,12 @@ notebooks: $(STAMP) $(MATHJAX)
 # Builds the HTML from the notebooks that `notebooks` executed, with execution
 # off, failing on any warning (a notebook error already failed `notebooks`).
 book-test: notebooks
-	$(BIN)/python -c 'import sys, yaml; p = sys.argv[1]; c = yaml.safe_load(open(p)); \
-	  c["execute"]["execute_notebooks"] = "off"; yaml.safe_dump(c, open(p, "w"), sort_keys=False)' \
-	  $(TEST_SRC)/_config.yml
+	@# (The copy in $(TEST_SRC) has no ../benchmarks: the appendix reads the results here.)
+	$(BIN)/python -c 'import os, sys, yaml; p = sys.argv[1]; c = yaml.safe_load(open(p)); \
+	  c["execute"]["execute_notebooks"] = "off"; \
+	  c["sphinx"]["config"]["pandalab_benchmark_results"] = os.path.abspath(sys.argv[2]); \
+	  yaml.safe_dump(c, open(p, "w"), sort_keys=False)' \
+	  $(TEST_SRC)/_config.yml benchmarks/results
 	$(BIN)/jupyter-book build $(TEST_SRC) -W --keep-going
 	@if grep -rlE '<script[^>]*src="https?://[^"]*mathjax' $(TEST_HTML) --include='*.html'; then \
 	  echo "error: a page loads MathJax from the internet" >&2; exit 1; fi

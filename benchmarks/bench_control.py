@@ -46,6 +46,7 @@ import time
 import numpy as np
 import pybullet as p
 import torch
+from _record import add_record_option, record
 
 from pandalab import control, kinematics, planning, robot, trajectory
 from pandalab.dynamics import PandaModel
@@ -241,6 +242,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=200, help="timings per cost")
     parser.add_argument("--learned", help="checkpoint folder (default: the shipped one)")
     parser.add_argument("--json", help="also write the figures to this file")
+    add_record_option(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     start = time.perf_counter()
@@ -299,6 +301,10 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(figures, f, indent=2)
+    if args.record:
+        record("bench_control", figures, options=vars(args), peers={
+            "computed torque": "the same carry with the nominal and the true-payload model",
+            "raw inverse dynamics": "the step cost beside the bare PyBullet calls it makes"})
 
 
 if __name__ == "__main__":

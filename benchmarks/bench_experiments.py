@@ -17,6 +17,7 @@ import time
 import warnings
 
 import numpy as np
+from _record import add_record_option, record
 
 from pandalab.learning import experiments as ex
 from pandalab.sim import PandaSim
@@ -94,6 +95,7 @@ def main() -> None:
     parser.add_argument("--n-gravity", type=int, default=200)
     parser.add_argument("--n-mass", type=int, default=40)
     parser.add_argument("--json", help="also write the figures to this file")
+    add_record_option(parser)
     args = parser.parse_args()
     warnings.simplefilter("always", RuntimeWarning)  # report dropped targets
 
@@ -134,13 +136,16 @@ def main() -> None:
         mark = "  <- default" if w == ex.DEFAULT_WINDOW else ""
         print(f"  {w:6d} {s:17.3g} {b:16.2e} {e:11.2e}{mark}")
 
+    figures = {"rest_loop": loop, "gravity": gravity, "mass": mass,
+               "windows": {"window": study.window.tolist(),
+                           "accel_noise_std": study.accel_noise_std.tolist(),
+                           "bias": study.bias.tolist(), "error": study.error.tolist()}}
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"rest_loop": loop, "gravity": gravity, "mass": mass,
-                       "windows": {"window": study.window.tolist(),
-                                   "accel_noise_std": study.accel_noise_std.tolist(),
-                                   "bias": study.bias.tolist(), "error": study.error.tolist()}},
-                      f, indent=2)
+            json.dump(figures, f, indent=2)
+    if args.record:
+        record("bench_experiments", figures, options=vars(args),
+               peers={"true model": "labels graded against PandaModel's exact G and M"})
 
 
 if __name__ == "__main__":

@@ -65,6 +65,7 @@ sphinx:
   recursive_update: true
   local_extensions:
     offline_pages: _ext   # no CDN script, no console error (see the file)
+    provenance_pages: _ext   # each notebook's provenance block, tabled in the appendix
   extra_extensions:
     - sphinx.ext.autodoc
     - sphinx.ext.napoleon
@@ -79,6 +80,9 @@ sphinx:
     # Sphinx joins a relative mathjax_path to _static/, and writes it relative
     # to each page: _static/../mathjax/ is <site root>/mathjax/ from every page.
     mathjax_path: ../mathjax/tex-chtml.js
+    # The benchmarks' recorded figures (benchmarks/_record.py) that the appendix
+    # tables, relative to this folder (make book-test passes an absolute path).
+    pandalab_benchmark_results: ../benchmarks/results
     autodoc_member_order: bysource
     autodoc_typehints: description
     napoleon_google_docstring: false

@@ -33,4 +33,5 @@ parts:
   - caption: Appendix
     chapters:
       - file: appendix/api
+      - file: appendix/provenance
       - file: appendix/bibliography

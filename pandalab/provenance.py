@@ -95,7 +95,7 @@ class Provenance:
 
 
 def git_commit(path: str | Path | None = None) -> str:
-    """Short commit of the git checkout holding the package at ``path``.
+    """Short commit of the git checkout holding the folder ``path``.
 
     ``path`` defaults to pandalab's own folder. Returns e.g. ``"1a2b3c4"``,
     ``"1a2b3c4 + local changes"`` when tracked files were modified, or
@@ -112,8 +112,8 @@ def git_commit(path: str | Path | None = None) -> str:
             return None
         return done.stdout.strip() if done.returncode == 0 else None
 
-    # ls-files: the package's own files must be tracked, not merely lie in a work tree.
-    if not git("ls-files", "--error-unmatch", "__init__.py"):
+    # ls-files: the folder's own files must be tracked, not merely lie in a work tree.
+    if git("ls-files", "--error-unmatch", ".") is None:
         return NOT_A_CHECKOUT
     commit = git("rev-parse", "--short", "HEAD")
     if commit is None:

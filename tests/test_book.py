@@ -193,3 +193,66 @@ def test_offline_pages_extension_is_loaded():
     path = sphinx["local_extensions"]["offline_pages"]
     assert (BOOK / path / "offline_pages.py").is_file()
     assert path in _config()["exclude_patterns"]
+
+
+# ------------------------------------------------- Colab cell and provenance
+def _code_cells(path: Path) -> list[dict]:
+    cells = json.loads(path.read_text())["cells"]
+    out = []
+    for cell in cells:
+        if cell["cell_type"] == "code":
+            src = cell["source"]
+            out.append({**cell, "source": "".join(src) if isinstance(src, list) else src})
+    return out
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_first_code_cell_installs_pandalab_on_colab(path):
+    # It installs from the repository the launch buttons name, only when pandalab
+    # is missing (so it costs nothing and prints nothing in the book's builds).
+    url = _config()["repository"]["url"]
+    first = _code_cells(path)[0]
+    source = first["source"]
+    assert 'importlib.util.find_spec("pandalab") is None' in source, source[:200]
+    assert re.search(r'^\s+%pip install --quiet "pandalab @ git\+' + re.escape(url) + r'"$',
+                     source, re.M), f"the install line must name repository.url {url}"
+    assert "placeholder" in source.lower(), "say that the URL is the placeholder to change"
+    code_lines = [ln for ln in source.splitlines() if ln.strip() and not ln.startswith("#")]
+    assert len(code_lines) == 3, f"only the import, the test and %pip: {code_lines}"
+    assert "remove-cell" in first["metadata"].get("tags", []), "keep it off the rendered page"
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_notebook_starts_and_ends_its_provenance(path):
+    cells = _code_cells(path)
+    imports = cells[1]["source"]
+    assert re.search(r"^from pandalab import .*\bprovenance\b", imports, re.M), imports[:300]
+    assert re.search(r"^execution = provenance\.start\(\)", imports, re.M), (
+        "the imports cell (the second code cell) must start the provenance run")
+    last = cells[-1]
+    assert re.match(r"execution\.report\(\)", last["source"]), (
+        f"the last code cell must be execution.report(), got {last['source'][:80]!r}")
+    assert "remove-input" in last["metadata"].get("tags", [])
+
+
+def test_provenance_extension_and_appendix_page():
+    sphinx = _config()["sphinx"]
+    path = sphinx["local_extensions"]["provenance_pages"]
+    assert (BOOK / path / "provenance_pages.py").is_file()
+    assert sphinx["config"]["pandalab_benchmark_results"] == "../benchmarks/results"
+    entries = _toc_entries()
+    assert entries.index("appendix/provenance") == entries.index("appendix/api") + 1
+    text = (BOOK / "appendix" / "provenance.md").read_text()
+    assert "```{pandalab-execution-table}" in text and "```{pandalab-benchmarks}" in text
+    assert "automodule:: pandalab.provenance" in (BOOK / "appendix" / "api.md").read_text()
+
+
+def test_benchmark_results_were_recorded():
+    results = sorted((BOOK.parent / "benchmarks" / "results").glob("*.json"))
+    assert results, "no benchmarks/results/*.json for the appendix"
+    for path in results:
+        data = json.loads(path.read_text())
+        assert data["benchmark"] == path.stem
+        assert set(data) >= {"date", "commit", "command", "options", "machine", "figures"}
+        assert data["machine"]["cores"] >= 1 and len(data["machine"]["load_average"]) == 3
+        assert data["figures"], f"{path.name} has no figures"

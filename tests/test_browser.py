@@ -47,6 +47,7 @@ PAGES = (
     "control/lyapunov-design.html",
     "integration/pick-and-place.html",
     "appendix/api.html",
+    "appendix/provenance.html",
 )
 # meshcat replays opened on their own (they are also checked inside PAGES).
 REPLAYS = ("replays/rrt-transfer.html", "replays/pick-and-place.html")
@@ -230,6 +231,59 @@ def test_notebook_pages_have_launch_and_download_buttons(site):
             if not any(re.search(pattern, h) for h in hrefs):
                 problems.append(f"{name}.html: no {what} button")
     assert not problems, "\n".join(problems)
+
+
+def _notebook_pages(site: Path) -> list[str]:
+    return sorted(p.relative_to(site / "_sources").with_suffix(".html").as_posix()
+                  for p in (site / "_sources").rglob("*.ipynb"))
+
+
+PROVENANCE = re.compile(r'<table class="pandalab-provenance" data-provenance="([^"]*)"')
+
+
+def test_every_notebook_page_shows_its_provenance(site):
+    # pandalab.provenance's block, as executed: version, commit, date, seeds, time.
+    import html as html_lib
+
+    pages = _notebook_pages(site)
+    assert pages, "no notebook page"
+    problems = []
+    for page in pages:
+        text = (site / page).read_text(errors="replace")
+        found = PROVENANCE.findall(text)
+        if len(found) != 1:
+            problems.append(f"{page}: {len(found)} provenance blocks")
+            continue
+        p = json.loads(html_lib.unescape(found[0]))
+        if not re.fullmatch(r"\d+\.\d+\.\d+\S*", p["version"]):
+            problems.append(f"{page}: version {p['version']!r}")
+        if not re.fullmatch(r"[0-9a-f]{7,}( \+ local changes)?|not a git checkout.*",
+                            p["commit"]):
+            problems.append(f"{page}: commit {p['commit']!r}")
+        if not re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00", p["executed"]):
+            problems.append(f"{page}: date {p['executed']!r}")
+        if not p["seconds"] > 0 or not p["cpu_seconds"] > 0:
+            problems.append(f"{page}: execution time {p['seconds']} s, {p['cpu_seconds']} s CPU")
+        for label in ("pandalab", "commit", "executed", "seeds", "execution time"):
+            if f"<th>{label}</th>" not in text:
+                problems.append(f"{page}: no '{label}' row shown")
+    assert not problems, "\n".join(problems)
+
+
+def test_appendix_tables_every_notebook_and_the_benchmarks(site):
+    text = (site / "appendix" / "provenance.html").read_text(errors="replace")
+    table = re.search(r'<table class="[^"]*pandalab-execution-table.*?</table>', text, re.S)
+    assert table, "no execution-time table on appendix/provenance.html"
+    links = re.findall(r'<a class="reference internal" href="\.\./([^"#]+)"', table.group(0))
+    assert sorted(links) == _notebook_pages(site), "one row per notebook page"
+    assert re.search(r"all \d+ notebooks", table.group(0))
+    results = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "results")
+                     .glob("*.json"))
+    assert results
+    for path in results:
+        assert f">{path.stem}<" in text, f"appendix has no table of {path.name}"
+        assert json.loads(path.read_text())["commit"] in text
+    assert text.count("pandalab-benchmark") >= len(results)
 
 
 # ------------------------------------------------------------------ browser
@@ -529,6 +583,22 @@ def test_page_in_browser(page, site, base_url, tab):
     assert not problems, f"{page}:\n" + "\n".join(problems)
     if page == "perception-planning/rrt-and-trajectories.html":
         assert n_replays >= 1, f"{page} embeds no meshcat replay"
+
+
+def test_provenance_block_in_browser(site, base_url, tab):
+    # A screenshot of one notebook's provenance block, scrolled into view.
+    page = "modeling/learning-gravity.html"
+    tab.open(base_url + page)
+    shown = tab.js("(() => { const t = document.querySelector('table.pandalab-provenance');"
+                   " if (!t) return null; t.scrollIntoView({block: 'center'});"
+                   " const b = t.getBoundingClientRect(); return [b.width, b.height,"
+                   " t.innerText]; })()")
+    assert shown, f"{page}: no provenance table in the DOM"
+    width, height, text = shown
+    assert width > 100 and height > 50, f"provenance table drawn {width} x {height} px"
+    assert "execution time" in text and "seeds" in text
+    tab.screenshot(site / "_screenshots" / f"{_slug(page)}--provenance.png")
+    assert not tab.console_errors(base_url)
 
 
 @pytest.mark.parametrize("replay", REPLAYS)
