@@ -98,6 +98,7 @@ def record(name: str, figures: Mapping, options: Mapping | None = None,
     with tempfile.NamedTemporaryFile("w", dir=results, suffix=".tmp", delete=False) as f:
         json.dump(data, f, indent=1)
         f.write("\n")
+    os.chmod(f.name, 0o644)   # NamedTemporaryFile makes it private
     os.replace(f.name, path)
     print(f"recorded {path}")
     return path

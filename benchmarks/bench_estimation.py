@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from _record import add_record_option, record
 
 from pandalab import kinematics, perception, robot
 from pandalab.dynamics import PandaModel
@@ -102,6 +103,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=3)
+    add_record_option(parser)
     args = parser.parse_args()
     with PandaModel() as model:
         runs = [joint_filter_errors(model, args.seconds, seed) for seed in range(args.seeds)]
@@ -116,13 +118,25 @@ def main() -> None:
         print(f"  improvement over raw: q {raw_q / ours_q:.1f}x (target >= 5), "
               f"dq {raw_dq / ours_dq:.0f}x (target >= 10)")
 
+        figures: dict = {"joint_state_rms": {
+            name: {"q_mrad": 1e3 * e_q, "dq_rad_s": e_dq} for name, (e_q, e_dq) in medians.items()},
+            "improvement_over_raw": {"q": raw_q / ours_q, "dq": raw_dq / ours_dq},
+            "object_mm": []}
+
         print("\nObject position with 1 cm depth noise and 1 mrad joint noise [mm]")
         print(f"  {'seed':>4s} {'1 detection':>12s} {'EKF after 5':>12s} {'after 20':>9s}")
         for seed in range(args.seeds):
             single, errors = object_errors(model, seed)
             print(f"  {seed:4d} {1e3 * single:12.2f} {1e3 * errors[4]:12.2f} "
                   f"{1e3 * errors[-1]:9.2f}")
+            figures["object_mm"].append({"seed": seed, "one_detection": 1e3 * single,
+                                         "ekf_after_5": 1e3 * errors[4],
+                                         "ekf_after_20": 1e3 * errors[-1]})
         print("  target: <= 5 mm after <= 20 detections")
+    if args.record:
+        record("bench_estimation", figures, options=vars(args), peers={
+            "raw readings / finite differences, constant-velocity KF": "joint state baselines",
+            "one back-projected detection": "the object's baseline"})
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as p
 import pybullet_data
+from _record import add_record_option, record
 
 from pandalab import kinematics, robot
 from pandalab.dynamics import PandaModel
@@ -128,6 +129,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--repeat", type=int, default=2000)
     parser.add_argument("--json", help="also write the figures to this file")
+    add_record_option(parser)
     args = parser.parse_args()
 
     raw = raw_steps_per_second(args.steps)
@@ -150,11 +152,14 @@ def main() -> None:
         ratio = f"{ours / peer:7.2f}" if peer else f"{'-':>7s}"
         print(f"  {name:24s} {ours:9.1f} {peer_s} {ratio}")
 
+    figures = {"raw_steps_per_s": raw, "sim_steps_per_s": sims,
+               "query_us": {n: {"pandalab": o, "pybullet": r} for n, o, r in rows}}
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"raw_steps_per_s": raw, "sim_steps_per_s": sims,
-                       "query_us": {n: {"pandalab": o, "pybullet": r} for n, o, r in rows}},
-                      f, indent=2)
+            json.dump(figures, f, indent=2)
+    if args.record:
+        record("bench_foundation", figures, options=vars(args),
+               peers={"raw PyBullet": f"pybullet {p.getAPIVersion()}, stock pybullet_data Panda"})
 
 
 if __name__ == "__main__":

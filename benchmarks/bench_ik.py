@@ -38,6 +38,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pybullet as p
+from _record import add_record_option, record
 from scipy.spatial.transform import Rotation
 
 from pandalab import kinematics, robot
@@ -218,6 +219,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=1000, help="number of target poses")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the results to this file")
+    add_record_option(parser)
     args = parser.parse_args()
 
     targets = Targets(args.n, args.seed)
@@ -240,6 +242,10 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"n": args.n, "seed": args.seed, "results": results}, f, indent=2)
+    if args.record:
+        record("bench_ik", {"results": results}, options=vars(args), peers={
+            "pybullet calculateInverseKinematics": "two set-ups (see the script)",
+            "Robotics Toolbox Panda.ik_LM": "C++ Levenberg-Marquardt, when installed"})
 
 
 if __name__ == "__main__":

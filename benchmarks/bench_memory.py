@@ -18,6 +18,7 @@ import time
 
 import pybullet as p
 import torch
+from _record import add_record_option, record
 from bench_task import sweep  # a sibling script
 
 from pandalab import planning, task
@@ -53,6 +54,7 @@ def bare_setups(n: int) -> list[float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
+    add_record_option(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"after imports: RSS {rss_mb():.1f} MB, {connected_clients()} clients connected")
@@ -74,6 +76,14 @@ def main() -> None:
           f"second half")
     print(f"baseline (bare set-ups): {baseline[0]:.1f} -> {baseline[-1]:.1f} MB: "
           f"{baseline[-1] - baseline[0]:+.1f} MB over {len(baseline)} cycles")
+    if args.record:
+        record("bench_memory", {
+            "pick_and_place_rss_mb": {"after_run_1": rss[0], "after_last_run": rss[-1],
+                                      "growth": rss[-1] - rss[0],
+                                      "peak": rss_mb("VmHWM")},
+            "bare_setups_rss_mb": {"first": baseline[0], "last": baseline[-1],
+                                   "growth": baseline[-1] - baseline[0]}},
+               options=vars(args), peers={"bare set-ups": "the same clients created and closed"})
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from _record import add_record_option, record
 
 from pandalab import kinematics, planning, robot
 from pandalab.planning import CollisionChecker
@@ -179,6 +180,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--step", type=float, default=0.5, help="extension step [rad]")
     parser.add_argument("--no-recheck", action="store_true", help="skip the 1 mm re-check")
+    add_record_option(parser)
     args = parser.parse_args()
     from ompl import util as ou
 
@@ -212,6 +214,21 @@ def main() -> None:
         ratio = np.median(ours.times) / np.median(peer.times)
         print(f"\nmedian time ratio, pandalab / OMPL (same step): {ratio:.2f} (target <= 2)")
     print("(simplified: pandalab shortcut(), 100 iterations; OMPL simplifySolution())")
+    if args.record:
+        record("bench_planning", {"planners": [summary(r, args.runs, not args.no_recheck)
+                                               for r in results]},
+               options=vars(args), peers={"OMPL RRTConnect": "same is_free, step and resolution"})
+
+
+def summary(r: Runs, runs: int, rechecked: bool) -> dict:
+    """The row of print_table as figures (medians; None where there is no value)."""
+    def med(values, scale=1.0):
+        return float(np.median(values) * scale) if values else None
+
+    return {"planner": r.name, "solved": f"{runs - r.failures}/{runs}",
+            "time_ms": med(r.times, 1e3), "checks": med(r.checks), "length_rad": med(r.lengths),
+            "simplified_rad": med(r.simplified), "simplify_ms": med(r.simplify_times, 1e3),
+            "unsafe_at_1mm": f"{r.unsafe}/{len(r.paths)}" if rechecked else None}
 
 
 if __name__ == "__main__":
