@@ -502,17 +502,24 @@ class EstimatedPayloadModel:
 # The loop
 # --------------------------------------------------------------------------- #
 
-def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float) -> str | None:
-    """Why the run must stop (tracking lost, or the arm at a joint limit), or None."""
+def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
+          clock: float | None = None) -> str | None:
+    """Why the run must stop (tracking lost, or the arm at a joint limit), or None.
+
+    ``t`` is the time into this run [s], ``clock`` the simulator's (``sim.t``): a
+    run is often one motion of many, and its own time alone does not say when.
+    """
     error = np.abs(q - q_d)
+    outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
+    if error.max() <= max_error and not len(outside):
+        return None
+    when = (f"t = {t:.3f} s" if clock is None
+            else f"t = {clock:.3f} s ({t:.3f} s into this motion)")
     if error.max() > max_error:
         j = int(np.argmax(error))
-        return f"tracking lost at t = {t:.3f} s: joint {j + 1} is {q[j] - q_d[j]:+.3f} rad off"
-    outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
-    if len(outside):
-        j = int(outside[0])
-        return f"tracking lost at t = {t:.3f} s: joint {j + 1} at {q[j]:+.3f} rad, past its limit"
-    return None
+        return f"tracking lost at {when}: joint {j + 1} is {q[j] - q_d[j]:+.3f} rad off"
+    j = int(outside[0])
+    return f"tracking lost at {when}: joint {j + 1} at {q[j]:+.3f} rad, past its limit"
 
 
 def first_reading(sim, attempts: int = 1000):
@@ -604,7 +611,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     max_error : float, optional
         Stop when the estimated tracking error of any joint exceeds this [rad],
         or a joint is past its limit (the log then ends there and says why in
-        ``stopped``): a controller that has lost the reference should not drive
+        ``stopped``, with the time on the simulator's clock ``sim.t`` and into
+        this run): a controller that has lost the reference should not drive
         the arm on.
 
     Returns
@@ -633,7 +641,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         else:
             last = last or first_reading(sim)
             q, dq = last.q, last.dq
-        stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error)
+        stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error,
+                                                       getattr(sim, "t", None))
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
                                      log["tau"], m_hat, V, _stack(recorded)), k,

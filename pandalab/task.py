@@ -20,7 +20,8 @@ position or mass, which only grade the result at the end.
 
 Failures end in the result, with a reason: the object not found, no plan, a grasp
 that closed on nothing, a mass estimate above the rated payload (the object is
-put back down), the object lost on the way.
+put back down), the object lost on the way, tracking lost (with the phase, and
+the time on the simulator's clock, which starts with the run).
 """
 
 from __future__ import annotations
@@ -78,6 +79,10 @@ the table before its mass is estimated; a 0.05 rad spike is at 50 sigma."""
 MAX_TRACKING_ERROR = 0.25
 """Estimated tracking error [rad] at which a motion is given up (normal: < 0.01;
 lifting 3 kg before its mass is estimated sags the wrist by 0.1)."""
+GRIP_CHECK_PERIOD = 0.1
+"""How often the finger opening is checked while the object is held [s]: a box
+that slides out is noticed within this (plus the fingers' 40 ms to close past
+the tolerance), in the phase it happened, not at the end of the transfer."""
 IK_ATTEMPTS = 10
 """IK solutions tried (from the current pose, then from random ones) for a free one."""
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
@@ -222,6 +227,9 @@ class PickPlaceResult:
         Joint readings the filter's outlier gate refused.
     saturated_steps : int
         Control periods in which some joint's command hit its torque limit.
+    found_at : tuple of 2 ints or None
+        ``(round, view)`` of the search, both counted from 1, whose look found the
+        object (``(2, 1)``: the first view of the second round); None if not found.
     log : TaskLog
     """
 
@@ -237,6 +245,7 @@ class PickPlaceResult:
     faults: FaultLog
     readings_rejected: int
     saturated_steps: int
+    found_at: tuple[int, int] | None
     log: TaskLog = field(repr=False)
 
     def replay_boxes(self) -> list[dict]:
@@ -314,6 +323,8 @@ class _PickAndPlace:
         self.phase = 0
         self._phase_start: float | None = None
         self.object_estimate: np.ndarray | None = None
+        self.found_at: tuple[int, int] | None = None
+        self._holding = False     # from a grasp that closed on the box until the release
         self.mass_estimate = 0.0
 
     def close(self) -> None:
@@ -337,15 +348,29 @@ class _PickAndPlace:
         self._phase_start = now
 
     def _follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
-        """Track ``traj``, then hold its end for ``hold`` seconds."""
-        log = control.run(self.sim, self.controller, traj, duration=traj.duration + hold,
+        """Track ``traj``, then hold its end for ``hold`` seconds.
+
+        While the object is held, the motion runs in pieces of
+        :data:`GRIP_CHECK_PERIOD` with the grip checked after each.
+        """
+        dt = self.sim.dt
+        steps = int(round((traj.duration + hold) / dt))
+        piece = steps if not self._holding else int(round(GRIP_CHECK_PERIOD / dt))
+        for first in range(0, steps, piece):
+            self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt)
+            if self._holding:
+                self._check_held()
+
+    def _run(self, traj, duration: float) -> None:
+        log = control.run(self.sim, self.controller, traj, duration=duration,
                           joint_filter=self.joint_filter, record=self._record,
                           max_error=MAX_TRACKING_ERROR)
         if len(log.t):
             self.phases[PHASES[self.phase]].sim_s += log.t[-1] + self.sim.dt
             self.logs.append((self.phase, log))
-        if log.stopped:
-            raise _AbortError(f"{log.stopped} (the motors saturated or the arm hit something)")
+        if log.stopped:    # its t is the simulator's clock: time since the run began
+            raise _AbortError(f"{log.stopped}, in the {PHASES[self.phase]} phase (the motors "
+                              "saturated or the arm hit something)")
 
     def _record(self) -> np.ndarray:
         position, quaternion = self.sim.object_pose(self.box)
@@ -404,11 +429,12 @@ class _PickAndPlace:
     # -- phases ---------------------------------------------------------------
     def search(self) -> None:
         self._enter("search")
-        for _ in range(SEARCH_ROUNDS):
-            for view in SEARCH_VIEWS:
+        for round_ in range(1, SEARCH_ROUNDS + 1):
+            for number, view in enumerate(SEARCH_VIEWS, start=1):
                 q_view = self._ik(hand_down(view), "for a search view", frame="camera")
                 self._move(self._plan(q_view, "to a search view"))
                 if self._look_around(q_view):
+                    self.found_at = (round_, number)
                     return
         raise _AbortError(f"object not found: no detection from {len(SEARCH_VIEWS)} search "
                           f"views, {SEARCH_ROUNDS} times each")
@@ -457,6 +483,7 @@ class _PickAndPlace:
             raise _AbortError(f"grasp failed: the fingers closed to {2e3 * self.sim.fingers:.0f}"
                               f" mm, narrower than the {1e3 * OBJECT_SIZE[1]:.0f} mm object")
         self.controller.adapt = self.options.adaptive
+        self._holding = True
         self._enter("lift")
         self._straight(T_grasp @ _lift(CLEARANCE))
         self._hold(0.2)
@@ -487,7 +514,6 @@ class _PickAndPlace:
         T_place = hand_down([*GOAL_XY, z_grasp])
         q_pre = self._ik(T_place @ _lift(CLEARANCE), "above the goal")
         self._move(self._plan(q_pre, "to the goal"))
-        self._check_held("on the way to the goal")
         # The estimate above the goal, before the table takes any of the weight:
         # contact forces are not payload, so the adaptation stops here.
         self.mass_estimate = self.controller.m_hat
@@ -495,7 +521,6 @@ class _PickAndPlace:
         self._enter("place")
         self._straight(T_place)
         self._hold(0.2)
-        self._check_held("at the goal")
         self._enter("release")
         self._release()
         self._enter("retreat")
@@ -506,12 +531,16 @@ class _PickAndPlace:
         estimate would push the emptied hand up: 0.15 rad at 3 kg)."""
         self.controller.adapt = False
         self.controller.m_hat = 0.0
+        self._holding = False
         self.sim.open_gripper()
         self._hold(0.3)
 
-    def _check_held(self, where: str) -> None:
+    def _check_held(self) -> None:
+        """The hand has no touch sensor: fingers closed past the box mean it is gone."""
         if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:
-            raise _AbortError(f"the object slipped out of the grasp {where}")
+            raise _AbortError(f"the object slipped out of the grasp in the "
+                              f"{PHASES[self.phase]} phase (noticed at t = {self.sim.t:.2f} s: "
+                              f"the fingers {2e3 * self.sim.fingers:.0f} mm apart)")
 
     # -- the record ------------------------------------------------------------
     def result(self, reason: str | None, wall_s: float) -> PickPlaceResult:
@@ -529,7 +558,7 @@ class _PickAndPlace:
         return PickPlaceResult(success, reason, placement_error, float(self.mass_estimate),
                                float(self.sim.t), wall_s, self.object_estimate, estimate_error,
                                self.phases, self.sim.fault_log, self.joint_filter.rejected,
-                               saturated, log)
+                               saturated, self.found_at, log)
 
     def _log(self) -> TaskLog:
         if not self.logs:
@@ -546,6 +575,19 @@ class _PickAndPlace:
                        cat([log.m_hat for _, log in self.logs]),
                        recorded[:, 7], recorded[:, :3], recorded[:, 3:7],
                        cat([np.full(len(log.t), phase) for phase, log in self.logs]))
+
+
+class _Piece:
+    """A trajectory seen from its step ``first`` on: what ``control.run`` tracks when a
+    motion runs in pieces. It samples at ``(first + k) dt``, the very times of the
+    motion run whole, so a motion in pieces is the same motion, bit for bit."""
+
+    def __init__(self, traj: trajectory.JointTrajectory, first: int, dt: float):
+        self.traj, self.first, self.dt = traj, first, dt
+
+    def sample_many(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = np.rint(np.asarray(times) / self.dt)
+        return self.traj.sample_many((k + self.first) * self.dt)
 
 
 def _lift(height: float) -> np.ndarray:

@@ -106,6 +106,21 @@ def test_pd_with_gravity_holds_the_arm_still(model):
     assert log.max_error() < 1e-6
 
 
+def test_a_lost_reference_stops_the_run_and_says_when_on_both_clocks(model):
+    # A run that starts 0.3 s into the simulation: its own time and the simulator's differ.
+    with PandaSim(table=False) as sim:
+        for _ in range(300):
+            sim.step(model.gravity(sim.q))
+        log = control.run(sim, control.PD(1e-6, 1e-6), time_parameterize([Q0, Q0]),
+                          duration=1.0, max_error=0.05)
+        clock, q_stop = sim.t, sim.q
+    assert log.stopped.startswith(f"tracking lost at t = {clock:.3f} s "
+                                  f"({log.t[-1] + 1e-3:.3f} s into this motion): joint ")
+    assert "rad off" in log.stopped
+    assert 0.3 + log.t[-1] == pytest.approx(clock - 1e-3)
+    assert np.abs(log.q_est[-1] - Q0).max() <= 0.05 < np.abs(q_stop - Q0).max()
+
+
 def test_commands_are_clipped_to_the_torque_limits():
     tau = control.PD(1e5, 1.0).command(Q0 + 0.5, ZERO, Q0, ZERO, ZERO)
     np.testing.assert_allclose(tau, -TAU_MAX)

@@ -1,10 +1,11 @@
 import functools
+import re
 
 import numpy as np
 import pytest
 
 from pandalab import kinematics, planning, robot, task
-from pandalab.sim import Faults
+from pandalab.sim import Faults, PandaSim
 
 
 @pytest.mark.parametrize(("xy", "mass"), [((0.45, -0.15), 0.3), ((0.56, -0.27), 2.8)])
@@ -54,7 +55,7 @@ def test_an_object_above_the_rated_payload_is_put_back():
 def test_a_slippery_object_is_reported_lost():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", object_friction=0.1)
     assert not result.success
-    assert "slipped out of the grasp" in result.reason
+    assert "slipped out of the grasp in the lift phase" in result.reason
 
 
 def test_an_object_out_of_sight_is_not_found(monkeypatch):
@@ -107,7 +108,38 @@ def test_a_brief_occlusion_is_outlasted_by_the_search():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
                                  faults=Faults(occlusion=(0.0, 2.0)))
     assert result.success, result.reason
-    assert result.faults.frames_occluded >= 1
+    assert result.faults.frames_occluded == 1 and result.found_at == (1, 2)
+
+
+def test_an_occlusion_over_the_first_round_is_seen_past_in_the_second():
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(occlusion=(0.0, 4.0)))
+    assert result.success, result.reason
+    # Each view of the first round looked once, saw nothing and moved on.
+    assert result.faults.frames_occluded == len(task.SEARCH_VIEWS)
+    assert result.found_at == (2, 1)
+    assert result.object_estimate_error_m < 0.005
+    # The object was first seen after the occlusion ended, which a clean search is not.
+    clean = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true")
+    assert clean.found_at == (1, 1)
+    assert clean.phases["search"].sim_s < 4.0 < result.phases["search"].sim_s
+
+
+def test_lost_camera_frames_are_counted_and_the_run_goes_on(monkeypatch):
+    lost = []
+    camera_image = PandaSim.camera_image
+
+    def counted(sim):
+        image = camera_image(sim)
+        lost.append(image is None)
+        return image
+
+    monkeypatch.setattr(PandaSim, "camera_image", counted)
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
+                                 faults=Faults(frame_dropout=0.5))
+    assert result.success, result.reason      # with this seed it copes
+    assert result.faults.frames_dropped == sum(lost) > 0
+    assert result.faults.frames_occluded == 0 and result.found_at is not None
 
 
 def test_the_estimate_follows_a_mass_change_in_the_hand():
@@ -118,11 +150,18 @@ def test_the_estimate_follows_a_mass_change_in_the_hand():
     assert abs(result.mass_estimate_kg - 2.0) < 0.1
 
 
-def test_a_failing_grip_is_reported_as_a_slip():
+def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
                                  faults=Faults(slip_after=1.0))
-    assert not result.success and "slipped out of the grasp" in result.reason
-    assert result.faults.slipped_at is not None
+    slipped_at = result.faults.slipped_at
+    assert slipped_at is not None
+    phase = task.PHASES[result.log.phase[np.searchsorted(result.log.t, slipped_at)]]
+    assert phase == "transfer"
+    assert not result.success
+    assert f"slipped out of the grasp in the {phase} phase" in result.reason
+    # Noticed within a check period and the fingers' closing, not at the goal.
+    assert slipped_at < result.sim_time_s < slipped_at + task.GRIP_CHECK_PERIOD + 0.2
+    assert f"noticed at t = {result.sim_time_s:.2f} s" in result.reason
 
 
 def test_weak_motors_end_the_run_with_tracking_lost():
@@ -130,5 +169,12 @@ def test_weak_motors_end_the_run_with_tracking_lost():
                                  faults=Faults(torque_scale=0.3))
     assert not result.success and result.reason.startswith("tracking lost")
     assert result.saturated_steps > 0
+    # The time is the run's (since the pick and place began), and the motion's own.
+    found = re.match(r"tracking lost at t = ([\d.]+) s \(([\d.]+) s into this motion\)",
+                     result.reason)
+    assert found, result.reason
+    assert float(found[1]) == pytest.approx(result.sim_time_s, abs=1e-3)
+    assert 0 < float(found[2]) < float(found[1])
+    assert f"in the {task.PHASES[result.log.phase[-1]]} phase" in result.reason
     limits = robot.joint_limits()
     assert np.all((result.log.q >= limits.q_min - 0.05) & (result.log.q <= limits.q_max + 0.05))
