@@ -39,6 +39,9 @@ from pandalab.learning import least_squares as ls
 from pandalab.learning import networks as nw
 
 SEED = 0            # targets and noise of the training data; 1 seeds the held-out set
+# GravityNet structures: the kinematic chain (default) and the MLP potential, whose
+# own fitting error (0.6 % at 1000 samples) hides most of what compensation buys.
+STRUCTURES = ("kinematic", "potential")
 
 
 def timed(fn):
@@ -61,9 +64,9 @@ def collect(n: int, noise: float, **kwargs):
                                             progress=False, **kwargs))
 
 
-def net_row(ds, loss: str, q_test, G_test) -> dict:
+def net_row(ds, loss: str, q_test, G_test, structure: str) -> dict:
     (net, report), seconds = timed(lambda: nw.train_gravity(ds, seed=SEED, loss=loss,
-                                                            progress=False))
+                                                            structure=structure, progress=False))
     with torch.no_grad():
         G_hat = net(torch.as_tensor(q_test, dtype=nw.DTYPE)).numpy()
     return {"train_s": seconds, "stop": report.stop_reason, **gravity_errors(G_hat, G_test)}
@@ -86,7 +89,7 @@ def gravity_cases(n: int, noise: float, q_test, G_test) -> list[dict]:
     for name, ds, collect_s, loss in cases:
         row = {"case": name, "kept": len(ds), "collect_s": collect_s,
                "label_overall": ex.gravity_label_error(ds).overall,
-               "net": net_row(ds, loss, q_test, G_test),
+               "nets": {s: net_row(ds, loss, q_test, G_test, s) for s in STRUCTURES},
                # Least squares has no interval variant: (c) shares (a)'s fit.
                "ls": ls_row(ds, q_test, G_test) if loss == "mse" else None}
         rows.append(row)
@@ -112,26 +115,27 @@ def print_gravity(rows: list[dict], n: int, n_test: int, noise: float) -> dict:
           f"{np.round(robot.coulomb_friction_levels(), 3).tolist()} N m): {n} targets, "
           f"encoder noise {noise:g} rad; pooled relative RMS error on {n_test} held-out "
           f"configurations")
-    print(f"  {'case':26s} {'kept':>5s} {'collect s':>9s} {'labels %':>8s} {'train s':>7s} "
-          f"{'net %':>7s} {'LS %':>7s}  net per joint 2..7 [%]")
+    nets = "".join(f" {s[:9] + ' %':>11s} {'train s':>7s}" for s in STRUCTURES)
+    print(f"  {'case':26s} {'kept':>5s} {'collect s':>9s} {'labels %':>8s}{nets} {'LS %':>7s}")
     for r in rows:
         ls_pct = f"{r['ls']['pooled_pct']:7.3f}" if r["ls"] else f"{'(= a)':>7s}"
+        nets = "".join(f" {r['nets'][s]['pooled_pct']:11.3f} {r['nets'][s]['train_s']:7.1f}"
+                       for s in STRUCTURES)
         print(f"  {r['case']:26s} {r['kept']:5d} {r['collect_s']:9.1f} "
-              f"{100 * r['label_overall']:8.3f} {r['net']['train_s']:7.1f} "
-              f"{r['net']['pooled_pct']:7.3f} {ls_pct}  {r['net']['per_joint_pct']}")
-    raw, two, interval = rows[1], rows[2], rows[3]
-    ratios = {"net_two_sided": raw["net"]["pooled_pct"] / two["net"]["pooled_pct"],
-              "net_interval": raw["net"]["pooled_pct"] / interval["net"]["pooled_pct"],
-              "ls_two_sided": raw["ls"]["pooled_pct"] / two["ls"]["pooled_pct"],
-              "labels_two_sided": raw["label_overall"] / two["label_overall"]}
+              f"{100 * r['label_overall']:8.3f}{nets} {ls_pct}")
+    free, raw, two, interval = rows
+    ratios = {"labels_two_sided": raw["label_overall"] / two["label_overall"],
+              "ls_two_sided": raw["ls"]["pooled_pct"] / two["ls"]["pooled_pct"]}
     print("  uncompensated / compensated G-hat error (target >= 5x):")
-    print(f"    GravityNet, two-sided rests   {ratios['net_two_sided']:6.1f}x")
-    print(f"    GravityNet, interval loss     {ratios['net_interval']:6.1f}x")
-    print(f"    least squares, two-sided      {ratios['ls_two_sided']:6.1f}x")
+    for s in STRUCTURES:
+        for name, row in (("two_sided", two), ("interval", interval)):
+            ratios[f"{s}_{name}"] = raw["nets"][s]["pooled_pct"] / row["nets"][s]["pooled_pct"]
+            print(f"    GravityNet {s:9s}, {name:9s}  {ratios[f'{s}_{name}']:6.1f}x")
+    print(f"    least squares, two_sided          {ratios['ls_two_sided']:6.1f}x")
     print(f"    (the labels themselves, two-sided: {ratios['labels_two_sided']:.1f}x)")
-    free = rows[0]
-    print(f"  two-sided against the friction-free floor: GravityNet "
-          f"{two['net']['pooled_pct'] / free['net']['pooled_pct']:.2f}x, least squares "
+    floor = {s: two["nets"][s]["pooled_pct"] / free["nets"][s]["pooled_pct"] for s in STRUCTURES}
+    floors = ", ".join(f"GravityNet {s} {floor[s]:.2f}x" for s in STRUCTURES)
+    print(f"  two-sided against the friction-free floor: {floors}, least squares "
           f"{two['ls']['pooled_pct'] / free['ls']['pooled_pct']:.2f}x")
     return ratios
 

@@ -21,7 +21,8 @@ velocities up to the joint limits.
 Threads: one by default. These networks are small (a 1600 x 64 matmul per
 layer): with two torch threads a training step was no faster on an idle machine
 and 2 to 8 times slower while another process kept the second core busy, which
-left the same 55 s budget with a gravity error of 2.3 % instead of 0.5 %.
+left the same 55 s budget with a gravity error of 2.3 % instead of 0.5 % (for the
+MLP potential).
 
     python benchmarks/bench_learning.py [--budget 55] [--mass-budget 40] [--threads 1]
                                         [--json out.json]
@@ -80,7 +81,7 @@ def timed(fn):
 
 
 def gravity_rows(q, G, q_test, G_test, budget, label="", extra=None, extra_test=None,
-                 structures=("potential",)):
+                 structures=("kinematic",)):
     """One LS row and one row per network structure on the same samples."""
     rng = np.random.default_rng(1)
     tau = G + TORQUE_NOISE * rng.standard_normal(G.shape)
@@ -250,12 +251,14 @@ def gravity_study(q_all, G_all, q_test, G_test, args) -> list[dict]:
           f"{args.threads} threads")
     gravity = []
     for n in (100, 500, 2000):
-        structures = ("potential", "direct") if n == 2000 else ("potential",)
+        structures = nw.GRAVITY_STRUCTURES if n == 2000 else ("kinematic",)
         gravity += gravity_rows(q_all[:n], G_all[:n], q_test, G_test, args.budget,
                                 "rigid body", structures=structures)
+    # Springs are a potential that no rigid chain has: the kinematic structure cannot
+    # express them any more than the regressor can; the MLP potential can.
     gravity += gravity_rows(q_all, G_all, q_test, G_test, args.budget,
                             "+ unmodelled springs", spring_torque(q_all),
-                            spring_torque(q_test))
+                            spring_torque(q_test), structures=("kinematic", "potential"))
     print_gravity(gravity)
     return gravity
 

@@ -43,11 +43,11 @@ def samples():
 def _randomised(net, seed, spread=3.0):
     """The net with weights drawn wider than the default init (harder for SPD).
 
-    The kinematic net multiplies six transforms: it gets a third of the spread, so
-    that M stays within float64's reach of eps (entries up to about 1e8).
+    The kinematic nets multiply six (seven) transforms: they get a third of the
+    spread, so that M stays within float64's reach of eps (entries up to about 1e8).
     """
     gen = torch.Generator().manual_seed(seed)
-    if isinstance(net, nw.MassNet) and net.structure == "kinematic":
+    if getattr(net, "structure", None) == "kinematic":
         spread = spread / 3
     with torch.no_grad():
         for p in net.parameters():
@@ -193,19 +193,21 @@ def test_factor_accessors_say_which_structure_has_them():
 # --------------------------------------------------------------------------- #
 # GravityNet
 # --------------------------------------------------------------------------- #
-def test_potential_gravity_is_a_conservative_field(rng):
-    net = _randomised(nw.GravityNet(hidden=(16, 16)), seed=6, spread=1.0)
+@pytest.mark.parametrize("structure", ["kinematic", "potential"])
+def test_potential_gravity_is_a_conservative_field(rng, structure):
+    net = _randomised(nw.GravityNet(hidden=(16, 16), structure=structure), seed=6, spread=1.0)
     q = _t(random_configurations(rng, 3))
     J = torch.func.vmap(torch.func.jacrev(lambda x: net(x[None])[0]))(q)
-    torch.testing.assert_close(J, J.transpose(-1, -2), rtol=0, atol=1e-12)
+    torch.testing.assert_close(J, J.transpose(-1, -2), rtol=1e-12, atol=1e-12)
     # The direct MLP has no such structure.
     direct = _randomised(nw.GravityNet(hidden=(16, 16), structure="direct"), seed=6)
     J = torch.func.vmap(torch.func.jacrev(lambda x: direct(x[None])[0]))(q)
     assert (J - J.transpose(-1, -2)).abs().max() > 1e-3
 
 
-def test_potential_gravity_is_the_gradient_of_the_energy(rng):
-    net = _randomised(nw.GravityNet(hidden=(16,)), seed=7, spread=1.0)
+@pytest.mark.parametrize("structure", ["kinematic", "potential"])
+def test_potential_gravity_is_the_gradient_of_the_energy(rng, structure):
+    net = _randomised(nw.GravityNet(hidden=(16,), structure=structure), seed=7, spread=1.0)
     q = _t(random_configurations(rng, 4))
     h = 1e-6
     with torch.no_grad():
@@ -215,8 +217,23 @@ def test_potential_gravity_is_the_gradient_of_the_energy(rng):
             e[k] = h
             fd = (net.energy(q + e) - net.energy(q - e)) / (2 * h)
             torch.testing.assert_close(G[:, k], fd, rtol=1e-6, atol=1e-8)
-    with pytest.raises(ValueError, match="structure='potential'"):
+    with pytest.raises(ValueError, match="needs a potential structure, this net is 'direct'"):
         nw.GravityNet(structure="direct").energy(q)
+
+
+def test_kinematic_gravity_learns_the_panda_from_few_samples(samples, rng):
+    # The chain holds the true G: 300 rest samples with 0.01 N m label noise give
+    # held-out errors far below the MLP potential's (about 0.6 % from 1000 samples).
+    gravity, _ = samples
+    net, _ = nw.train_gravity(gravity, seed=0, progress=False)
+    q = random_configurations(rng, 200)
+    with PandaModel() as model:
+        G = np.array([model.gravity(qi) for qi in q])
+    with torch.no_grad():
+        G_hat = net(_t(q)).numpy()
+    pooled = np.sqrt(np.mean((G_hat - G) ** 2) / np.mean(G**2))
+    assert pooled < 0.003, pooled
+    assert sum(p.numel() for p in net.parameters()) == 7 * 3 * 16 + 4 + 7 * 4
 
 
 def test_network_arguments_are_checked():
@@ -292,7 +309,7 @@ def test_same_seed_gives_bit_identical_weights(samples):
     c, _ = nw.train_gravity(gravity, seed=4, batch_size=64, **SMALL)
     for key, value in a.state_dict().items():
         assert torch.equal(value, b.state_dict()[key]), key
-    assert not torch.equal(a.mlp[0].weight, c.mlp[0].weight)
+    assert not torch.equal(a.chain.transforms, c.chain.transforms)
     m1, _ = nw.train_mass(mass, seed=3, **SMALL)
     m2, _ = nw.train_mass(mass, seed=3, **SMALL)
     for key, value in m1.state_dict().items():
@@ -418,10 +435,11 @@ def test_learned_model_without_a_net_says_which():
 # Checkpoints
 # --------------------------------------------------------------------------- #
 @pytest.mark.parametrize("net", [
-    nw.GravityNet(hidden=(8, 8)), nw.GravityNet(hidden=(8,), structure="direct"),
+    nw.GravityNet(width=5), nw.GravityNet(hidden=(8, 8), structure="potential"),
+    nw.GravityNet(hidden=(8,), structure="direct"),
     nw.MassNet(width=4), nw.MassNet(hidden=(8,), structure="chain"),
     nw.MassNet(hidden=(8,), structure="dense", eps=1e-4)],
-    ids=["potential", "direct", "kinematic", "chain", "dense"])
+    ids=["gravity kinematic", "potential", "direct", "mass kinematic", "chain", "dense"])
 def test_checkpoint_round_trip(tmp_path, net, rng):
     net = _randomised(net, seed=10, spread=0.5)
     with torch.no_grad():
@@ -444,7 +462,7 @@ def _payload(net):
 
 
 @pytest.mark.parametrize(("edit", "match"), [
-    (dict(format_version=3), "expected format version 1 or 2, found version 3"),
+    (dict(format_version=4), "expected format version 1, 2 or 3, found version 4"),
     (dict(**{"class": "PandaModel"}), "expected class GravityNet or MassNet, found class"),
     (dict(output_shape=[7, 7]), r"expected output_shape \[7\], found \[7, 7\]"),
     (dict(input_shape=[9]), r"expected input_shape \[7\], found \[9\]"),

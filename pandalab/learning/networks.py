@@ -7,17 +7,29 @@ function and keep the model :math:`2\pi`-periodic, as the physics is (a raw
 angle would make :math:`q` and :math:`q + 2\pi` look far apart and leave the
 network to learn the trigonometry itself).
 
-Gravity (:class:`GravityNet`). The default ``structure="potential"`` learns the
+Gravity (:class:`GravityNet`). Every structure but ``"direct"`` learns a
 potential energy and differentiates it, as Deep Lagrangian Networks do,
 
-.. math:: \hat G(q) = s\, \frac{\partial \hat V(q)}{\partial q}, \qquad
-          \hat V = \mathrm{MLP}([\sin q, \cos q]),
+.. math:: \hat G(q) = s\, \frac{\partial \hat V(q)}{\partial q},
 
 so :math:`\hat G` is a conservative field by construction: one scalar function to
-learn instead of seven. ``structure="direct"`` is the plain MLP
-:math:`\hat G = o + s \odot \mathrm{MLP}(\cdot) \in \mathbb{R}^7` with a per-joint
-offset and scale; on 2000 noisy samples it is about ten times less accurate
-(``benchmarks/bench_learning.py``).
+learn instead of seven. Three choices of :math:`\hat V`:
+
+* ``"kinematic"`` (default): the potential of a serial chain of revolute joints,
+  :math:`\hat V = \sum_b w_b(q) \cdot \theta_b` with :math:`w_b = w_{b-1} X_b(q_b)`
+  and :math:`X_b(q) = W_{b0} + W_{b1}\cos q + W_{b2}\sin q`: the row of body
+  :math:`b`'s homogeneous transform that gives heights, carried outward joint by
+  joint, dotted with the body's :math:`m g [c, 1]` (the same prior as the
+  kinematic mass factor below, 368 weights at ``width=4``, enough for the true
+  :math:`G` of any such chain). On 1000 friction-free rest samples it reached
+  0.09 % pooled RMS error in 20 s of training (``benchmarks/bench_learning.py``
+  has the current figures), against 0.6 % for ``"potential"``; with that floor
+  it can also show what friction compensation buys (``bench_friction.py``),
+  which the MLP's own fitting error hid.
+* ``"potential"``: :math:`\hat V = \mathrm{MLP}([\sin q, \cos q])`.
+* ``"direct"``: the plain MLP :math:`\hat G = o + s \odot \mathrm{MLP}(\cdot) \in
+  \mathbb{R}^7` with a per-joint offset and scale, not conservative; on 2000
+  noisy samples about ten times less accurate than ``"potential"``.
 
 Mass matrix (:class:`MassNet`). Symmetric positive definite by construction,
 :math:`\hat M = D\,(\cdot)\,D + \epsilon I` with a factor product inside and
@@ -90,9 +102,9 @@ it reached 0.7 % on 1000 configurations, against 1.2 % from the initial weights.
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -105,17 +117,18 @@ from tqdm.auto import tqdm
 
 from pandalab import robot
 from pandalab._checks import as_joint_vector, as_vector
+from pandalab._lifetime import write_atomic
 from pandalab.dynamics import Q_TOLERANCE
 from pandalab.errors import CheckpointError
 from pandalab.learning.data import GravityDataset, MassDataset
 
 N = robot.N_JOINTS
 DTYPE = torch.float64
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
 """Version of the checkpoint layout written by :func:`save_checkpoint`. Version 2 added
-``width`` to a :class:`MassNet`'s hyper-parameters; version 1 files (which lack it,
-and hold only ``"chain"`` or ``"dense"`` nets) still load."""
-_READABLE_VERSIONS = (1, CHECKPOINT_VERSION)
+``width`` to a :class:`MassNet`'s hyper-parameters, version 3 to a :class:`GravityNet`'s;
+older files (which lack it, and hold only the structures that existed then) still load."""
+_READABLE_VERSIONS = (1, 2, CHECKPOINT_VERSION)
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU}
 MASS_STRUCTURES = ("kinematic", "chain", "dense")
@@ -143,6 +156,13 @@ def _check_choice(name: str, value: str, allowed) -> str:
     if value not in allowed:
         raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
     return value
+
+
+def _check_width(width, minimum: int) -> int:
+    if (isinstance(width, bool) or not isinstance(width, (int, float, np.integer))
+            or not math.isfinite(width) or int(width) != width or width < minimum):
+        raise ValueError(f"width = {width!r} is outside the integers >= {minimum}")
+    return int(width)
 
 
 def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:
@@ -185,33 +205,116 @@ def _mlp_jvp(mlp: nn.Sequential, x: Tensor, dx: Tensor) -> tuple[Tensor, Tensor]
     return x, dx
 
 
+class _ChainPotential(nn.Module):
+    r"""The gravitational potential energy of a serial chain of revolute joints.
+
+    The height of a point fixed in body :math:`b` is :math:`w_b(q) \cdot p`, with
+    :math:`w_b` the vertical row of body :math:`b`'s homogeneous transform (its
+    vertical axis seen from the body, and the height of its origin) and :math:`p =
+    [c, 1]` the point in body coordinates. Crossing joint :math:`b` multiplies
+    that row by a matrix that is affine in :math:`\cos q_b, \sin q_b` (the link's
+    fixed geometry composed with a rotation about the joint axis):
+
+    .. math:: w_0 = a, \qquad w_b = w_{b-1}\, X_b(q_b), \qquad
+              X_b(q) = W_{b0} + W_{b1} \cos q + W_{b2} \sin q, \qquad
+              V(q) = \sum_b w_b(q) \cdot \theta_b ,
+
+    with :math:`\theta_b` body :math:`b`'s mass times :math:`g` times its
+    homogeneous centre of mass. :math:`a, W, \theta` are learned; with ``width >=
+    4`` the true potential of any such chain is one of the candidates.
+    """
+
+    def __init__(self, width: int):
+        super().__init__()
+        r = self.width = width
+        # As in _KinematicChain: start near a chain that carries the row unchanged.
+        W = torch.zeros(N, 3, r, r, dtype=DTYPE)
+        W[:, 0] = torch.eye(r, dtype=DTYPE)
+        W += 0.3 / math.sqrt(r) * torch.randn(N, 3, r, r, dtype=DTYPE)
+        # Row layout: [w, w cos q, w sin q] (1, 3r) @ (3r, r) = w X(q), one matmul per joint.
+        self.transforms = nn.Parameter(W.reshape(N, 3 * r, r))
+        self.base = nn.Parameter(torch.randn(r, dtype=DTYPE) / math.sqrt(r))
+        self.moments = nn.Parameter(torch.randn(N, r, dtype=DTYPE) / math.sqrt(N * r))
+
+    def _carry(self, w: Tensor, c: Tensor, s: Tensor, b: int) -> Tensor:
+        """w X_b(q_b) for rows w (B, r); c, s of shape (B, 1)."""
+        return torch.cat([w, c * w, s * w], dim=-1) @ self.transforms[b]
+
+    def forward(self, q: Tensor) -> Tensor:
+        """Potential energy in the units of the moments, shape (B,)."""
+        c, s = torch.cos(q)[:, :, None], torch.sin(q)[:, :, None]
+        w = self.base.expand(len(q), self.width)
+        energy = torch.zeros(len(q), dtype=q.dtype)
+        for b in range(N):
+            w = self._carry(w, c[:, b], s[:, b], b)
+            energy = energy + w @ self.moments[b]
+        return energy
+
+    def gradient(self, q: Tensor) -> Tensor:
+        r""":math:`\partial V / \partial q`, shape (B, 7), in closed form.
+
+        With :math:`\lambda_7 = \theta_7`, :math:`\lambda_b = \theta_b + X_{b+1}
+        \lambda_{b+1}`, the potential is :math:`V = w_0 X_1 \lambda_1`, so
+        :math:`\partial V / \partial q_b = w_{b-1} X_b'(q_b) \lambda_b`: one pass
+        out for the rows :math:`w`, one pass in for the :math:`\lambda`. Training
+        then differentiates this once, instead of differentiating autograd's
+        gradient (three to four times slower here).
+        """
+        c, s = torch.cos(q)[:, :, None], torch.sin(q)[:, :, None]
+        rows = [self.base.expand(len(q), self.width)]          # w_0 .. w_6
+        for b in range(N - 1):
+            rows.append(self._carry(rows[-1], c[:, b], s[:, b], b))
+        r = self.width
+        blocks = self.transforms.reshape(N, 3, r, r).transpose(-1, -2)   # W_bi as (r, r)
+        lam = self.moments[N - 1].expand(len(q), r)
+        dV = [None] * N
+        for b in range(N - 1, -1, -1):
+            W_lam = lam @ blocks[b]                  # (3, B, r): W_b0 lam, W_b1 lam, W_b2 lam
+            dV[b] = (rows[b] * (c[:, b] * W_lam[2] - s[:, b] * W_lam[1])).sum(-1)
+            if b > 0:                                # lambda_{b-1} = theta_{b-1} + X_b lambda_b
+                lam = self.moments[b - 1] + W_lam[0] + c[:, b] * W_lam[1] + s[:, b] * W_lam[2]
+        return torch.stack(dV, dim=-1)
+
+
+GRAVITY_STRUCTURES = ("kinematic", "potential", "direct")
+"""Parametrisations of :class:`GravityNet`, the default first."""
+
+
 class GravityNet(nn.Module):
     r"""Learned gravity torque :math:`\hat G(q)`.
 
-    .. math:: \hat G = s \odot \frac{\partial \hat V}{\partial q} \;(\texttt{"potential"}),
-              \qquad \hat G = o + s \odot \mathrm{MLP}([\sin q, \cos q]) \;(\texttt{"direct"})
+    .. math:: \hat G = s\, \frac{\partial \hat V}{\partial q}
+              \;(\texttt{"kinematic"}, \texttt{"potential"}), \qquad
+              \hat G = o + s \odot \mathrm{MLP}([\sin q, \cos q]) \;(\texttt{"direct"})
+
+    with :math:`\hat V` the potential of a learned kinematic chain
+    (``"kinematic"``, see the module docstring) or an MLP of :math:`[\sin q,
+    \cos q]` (``"potential"``).
 
     Parameters
     ----------
     hidden : sequence of int
-        Hidden layer sizes of the MLP.
+        Hidden layer sizes of the MLP; unused by ``"kinematic"``.
     activation : {"tanh", "silu"}
         Smooth activations only: :math:`\hat G` is a derivative of the MLP in the
-        potential structure.
-    structure : {"potential", "direct"}
-        Learn the potential energy and differentiate it, or learn :math:`G` itself.
+        potential structure. Unused by ``"kinematic"``.
+    structure : {"kinematic", "potential", "direct"}
+        Learn the potential energy of a chain, or of an MLP, and differentiate it;
+        or learn :math:`G` itself.
+    width : int
+        Width of the chain's rows (``"kinematic"`` only); 4 holds any revolute chain.
 
     Attributes
     ----------
     offset, scale : Tensor, shape (7,)
         Output offset and scale [N m], set from the training labels by
         :func:`train_gravity` and saved with the weights (buffers). In the
-        potential structure the offset is zero and the scale the same for every
+        potential structures the offset is zero and the scale the same for every
         joint: a per-joint factor would make the field non-conservative.
 
     Examples
     --------
-    >>> net = GravityNet(hidden=(16,))
+    >>> net = GravityNet()
     >>> net(torch.zeros(3, 7, dtype=DTYPE)).shape
     torch.Size([3, 7])
     """
@@ -219,13 +322,16 @@ class GravityNet(nn.Module):
     output_shape = (N,)
 
     def __init__(self, hidden=(64, 64), activation: str = "tanh",
-                 structure: str = "potential"):
+                 structure: str = "kinematic", width: int = 4):
         super().__init__()
         self.hidden = _check_hidden(hidden)
         self.activation = _check_choice("activation", activation, _ACTIVATIONS)
-        self.structure = _check_choice("structure", structure, ("potential", "direct"))
-        n_out = 1 if structure == "potential" else N
-        self.mlp = _mlp(2 * N, self.hidden, n_out, activation)
+        self.structure = _check_choice("structure", structure, GRAVITY_STRUCTURES)
+        self.width = _check_width(width, minimum=4)
+        if structure == "kinematic":
+            self.chain = _ChainPotential(self.width)
+        else:
+            self.mlp = _mlp(2 * N, self.hidden, 1 if structure == "potential" else N, activation)
         self.register_buffer("offset", torch.zeros(N, dtype=DTYPE))
         self.register_buffer("scale", torch.ones(N, dtype=DTYPE))
 
@@ -233,26 +339,30 @@ class GravityNet(nn.Module):
     def hparams(self) -> dict:
         """Constructor arguments as plain types (what a checkpoint stores)."""
         return {"hidden": list(self.hidden), "activation": self.activation,
-                "structure": self.structure}
+                "structure": self.structure, "width": self.width}
 
     def energy(self, q: Tensor) -> Tensor:
         r"""Learned potential energy :math:`s\,\hat V(q)` [J] up to a constant, shape (B,)."""
-        if self.structure != "potential":
-            raise ValueError("energy() needs structure='potential', this net is 'direct'")
-        return self.scale[0] * self.mlp(features(q))[:, 0]
+        if self.structure == "direct":
+            raise ValueError("energy() needs a potential structure, this net is 'direct'")
+        return self.scale[0] * self._potential(q)
+
+    def _potential(self, q: Tensor) -> Tensor:
+        return self.chain(q) if self.structure == "kinematic" else self.mlp(features(q))[:, 0]
 
     def forward(self, q: Tensor) -> Tensor:
         """Gravity torque [N m], shape (B, 7), for joint angles q of shape (B, 7) [rad]."""
         if self.structure == "direct":
             return self.offset + self.scale * self.mlp(features(q))
+        if self.structure == "kinematic":
+            return self.scale * self.chain.gradient(q)
         # The torque is a derivative even at evaluation time: build the graph
         # locally, and keep it (create_graph) only when the caller differentiates.
         keep_graph = torch.is_grad_enabled()
         with torch.enable_grad():
             if not q.requires_grad:
                 q = q.detach().requires_grad_(True)
-            V = self.mlp(features(q)).sum()
-            (dV,) = torch.autograd.grad(V, q, create_graph=keep_graph)
+            (dV,) = torch.autograd.grad(self._potential(q).sum(), q, create_graph=keep_graph)
         return self.scale * dV
 
 
@@ -433,9 +543,7 @@ class MassNet(nn.Module):
         if not (math.isfinite(eps) and eps > 0):
             raise ValueError(f"eps = {eps} is outside (0, inf)")
         self.eps = float(eps)
-        if isinstance(width, bool) or int(width) != width or width < 1:
-            raise ValueError(f"width = {width!r} is outside the integers >= 1")
-        self.width = int(width)
+        self.width = _check_width(width, minimum=1)
         if structure == "kinematic":
             self.net = _KinematicChain(self.width)
         elif structure == "chain":
@@ -761,7 +869,7 @@ def interval_loss(G_hat: Tensor, tau: Tensor, band: Tensor) -> Tensor:
 
 
 def train_gravity(ds: GravityDataset, *, seed: int = 0, hidden=(64, 64),
-                  activation: str = "tanh", structure: str = "potential",
+                  activation: str = "tanh", structure: str = "kinematic", width: int = 4,
                   epochs: int = 200, lbfgs_epochs: int = 300, val_fraction: float = 0.2,
                   patience: int = 30, lr: float = 3e-3, batch_size: int | None = None,
                   progress: bool = True, loss: str = "mse",
@@ -785,7 +893,7 @@ def train_gravity(ds: GravityDataset, *, seed: int = 0, hidden=(64, 64),
     seed : int
         Seeds the weights, the split and the mini-batches; the caller's global
         torch random state is left as it was.
-    hidden, activation, structure
+    hidden, activation, structure, width
         Passed to :class:`GravityNet`.
     loss : {"mse", "interval"}
         ``"interval"`` needs ``ds.band`` (dry friction: see :func:`interval_loss`).
@@ -816,7 +924,7 @@ def train_gravity(ds: GravityDataset, *, seed: int = 0, hidden=(64, 64),
     train_idx, val_idx = _split(len(ds), val_fraction, generator)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        net = GravityNet(hidden, activation, structure)
+        net = GravityNet(hidden, activation, structure, width)
     sigma = _set_gravity_scales(net, tau[train_idx])
 
     def objective(G_hat: Tensor, target: Tensor) -> Tensor:
@@ -835,7 +943,7 @@ def _set_gravity_scales(net: GravityNet, tau: Tensor) -> Tensor:
     """Set the output buffers from training labels; return their RMS over all joints."""
     sigma = tau.square().mean().sqrt()
     with torch.no_grad():
-        if net.structure == "potential":
+        if net.structure != "direct":
             net.scale.fill_(float(sigma))
         else:
             std = tau.std(dim=0)
@@ -1015,14 +1123,9 @@ def save_checkpoint(path: os.PathLike | str, net: GravityNet | MassNet) -> None:
         "output_shape": list(net.output_shape),
         "state_dict": net.state_dict(),
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    write_atomic(path, buffer.getvalue())
 
 
 def load_checkpoint(path: os.PathLike | str,
@@ -1071,7 +1174,8 @@ def _check_header(path: Path, payload, cls) -> type[nn.Module]:
         found = sorted(payload) if isinstance(payload, dict) else type(payload).__name__
         raise CheckpointError(path, f"a dict with keys {', '.join(keys)}", f"{found}")
     if payload["format_version"] not in _READABLE_VERSIONS:
-        raise CheckpointError(path, f"format version {' or '.join(map(str, _READABLE_VERSIONS))}",
+        versions = ", ".join(map(str, _READABLE_VERSIONS[:-1])) + f" or {_READABLE_VERSIONS[-1]}"
+        raise CheckpointError(path, f"format version {versions}",
                               f"version {payload['format_version']!r}")
     name = payload["class"]
     allowed = [cls.__name__] if cls is not None else list(_NETWORKS)
