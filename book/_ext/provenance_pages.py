@@ -157,19 +157,21 @@ def _fill_execution_tables(app, doctree, fromdocname) -> None:
                                refuri=app.builder.get_relative_uri(fromdocname, docname))
         rows.append([part, link, f"{p['seconds']:.1f}", f"{p['cpu_seconds']:.1f}",
                      p["executed"].replace("T", " ").replace("+00:00", ""),
-                     p["commit"], ", ".join(p["seeds"]) or "none", p["version"]])
+                     p["commit"], ", ".join(p["seeds"]) or "none"])
         total += p["seconds"]
         cpu += p["cpu_seconds"]
     missing = sorted(set(store) - {d for _, d in _toc_order(env, app.config.root_doc)})
     for docname in missing:
         logger.warning("notebook %s has provenance but is not in the toc", docname,
                        location=fromdocname, type="pandalab", subtype="provenance")
+    versions = sorted({store[d]["version"] for _, d in _toc_order(env, app.config.root_doc)
+                       if d in store})
     rows.append(["", nodes.strong(text=f"all {len(rows)} notebooks"), f"{total:.1f}",
-                 f"{cpu:.1f}", "", "", "", ""])
-    header = ["Part", "Notebook", "Wall [s]", "CPU [s]", "Executed (UTC)", "Commit", "Seeds",
-              "pandalab"]
+                 f"{cpu:.1f}", "", "", ""])
+    header = ["Part", "Notebook", "Wall [s]", "CPU [s]", "Executed (UTC)", "Commit", "Seeds"]
+    note = nodes.paragraph(text=f"pandalab version on these pages: {', '.join(versions)}.")
     for node in placeholders:
-        node.replace_self(_table(header, rows, ["pandalab-execution-table"]))
+        node.replace_self([_table(header, rows, ["pandalab-execution-table"]), note.deepcopy()])
 
 
 # ------------------------------------------------------------------ benchmarks
@@ -180,8 +182,8 @@ def _fmt(v: Any) -> str:
         return str(v)
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, list):
-        return ", ".join(_fmt(x) for x in v)
+    if isinstance(v, list):   # e.g. one value per joint: short, space-separated
+        return " ".join(f"{x:.3g}" if isinstance(x, float) else _fmt(x) for x in v)
     if isinstance(v, dict):
         return "; ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
     return str(v)
@@ -252,6 +254,11 @@ def _benchmark_nodes(data: dict) -> list[nodes.Node]:
                           ["pandalab-benchmark"]))
     for key, cols, rows in tables:
         out.append(nodes.paragraph("", "", nodes.emphasis(text=key)))
+        if len(cols) > 6 and len(rows) < len(cols) - 1:
+            # Wide and short (e.g. one column per case and figure): one row per column.
+            first, *rest = cols
+            cols, rows = ([first, *(r[0] for r in rows)],
+                          [[c, *(r[i] for r in rows)] for i, c in enumerate(rest, start=1)])
         out.append(_table(cols, rows, ["pandalab-benchmark"]))
     return out
 
