@@ -176,7 +176,10 @@ venv = pathlib.Path(sys.prefix).resolve()
 assert here.is_relative_to(venv), f"pandalab from {here}, not from the venv {venv}"
 data = sorted(p.name for p in files("pandalab").joinpath("data").iterdir())
 assert "panda_inertial_gaz2019.csv" in data, f"pandalab/data in the wheel: {data}"
-print(f"pandalab from {here.parent}; data: {data}")
+from pandalab import provenance
+commit = provenance.git_commit()
+assert commit == provenance.NOT_A_CHECKOUT, f"an installed wheel reports commit {commit!r}"
+print(f"pandalab from {here.parent}; data: {data}; provenance: {commit}")
 endef
 export WHEEL_PROBE
 wheel-test: $(STAMP)
