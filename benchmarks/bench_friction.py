@@ -30,6 +30,7 @@ import warnings
 
 import numpy as np
 import torch
+from _record import add_record_option, record
 from bench_learning import gravity_errors
 
 from pandalab import robot
@@ -158,6 +159,7 @@ def main() -> None:
     parser.add_argument("--n-mass", type=int, default=100, help="mass configurations per case")
     parser.add_argument("--joint-noise", type=float, default=0.0, help="encoder noise [rad]")
     parser.add_argument("--json", help="also write the figures to this file")
+    add_record_option(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)   # small networks, shared 2-core machine (see bench_learning)
     warnings.simplefilter("always", RuntimeWarning)  # report dropped targets
@@ -173,6 +175,15 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"gravity": gravity, "ratios": ratios, "mass": mass}, f, indent=2)
+    if args.record:
+        table = [{"case": r["case"], "labels_pct": 100 * r["label_overall"],
+                  **{f"{s}_pct": r["nets"][s]["pooled_pct"] for s in STRUCTURES},
+                  "least_squares_pct": r["ls"]["pooled_pct"] if r["ls"] else None}
+                 for r in gravity]
+        record("bench_friction", {"gravity": table, "ratios": ratios,
+                                  "mass": [{k: r[k] for k in ("case", "median", "p90")}
+                                           for r in mass]},
+               options=vars(args), peers={"least squares": "fit_gravity on the same labels"})
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ import time
 
 import numpy as np
 import torch
+from _record import add_record_option, record
 
 from pandalab import robot
 from pandalab.dynamics import PandaModel
@@ -276,6 +277,7 @@ def main() -> None:
     parser.add_argument("--part", choices=("all", "gravity", "mass"), default="all",
                         help="run only the gravity or only the mass-matrix rows")
     parser.add_argument("--json", help="also write the figures to this file")
+    add_record_option(parser)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -296,11 +298,19 @@ def main() -> None:
     for name, ms in costs.items():
         print(f"  {name:30s} {ms:7.3f}")
 
+    for r in mass:
+        r.pop("net", None)
     if args.json:
-        for r in mass:
-            r.pop("net", None)
         with open(args.json, "w") as f:
             json.dump({"gravity": gravity, "mass": mass, "query_ms": costs}, f, indent=2)
+    if args.record:
+        keep = ("case", "n", "model", "cpu_s", "pooled_pct", "median_rel_frobenius_pct",
+                "positive_definite_pct", "coriolis_vector_median_rel_pct")
+        record(f"bench_learning_{args.part}" if args.part != "all" else "bench_learning",
+               {"gravity": [{k: r[k] for k in keep if k in r} for r in gravity],
+                "mass": [{k: r[k] for k in keep if k in r} for r in mass], "query_ms": costs},
+               options=vars(args), peers={"least squares": "fit_gravity / fit_mass on the "
+                                          "same labels and the known kinematics"})
 
 
 if __name__ == "__main__":

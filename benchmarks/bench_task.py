@@ -20,6 +20,7 @@ import json
 import time
 
 import numpy as np
+from _record import add_record_option, record
 
 from pandalab import task
 
@@ -77,6 +78,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     parser.add_argument("--json", help="write all rows and the summary here")
+    add_record_option(parser)
     args = parser.parse_args()
     runs = sweep(args.runs)
     rows, summary = [], {}
@@ -96,6 +98,11 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)
+    if args.record:
+        record("bench_task", {"summary": [{"config": k, **v} for k, v in summary.items()]},
+               options=vars(args), peers={
+                   "true": "the same pipeline on the true arm model",
+                   "fixed": "the same pipeline without adaptation (payload-free model)"})
 
 
 if __name__ == "__main__":

@@ -32,6 +32,16 @@ def test_pick_and_place_end_to_end(xy, mass):
     assert np.isfinite(log.m_hat).all() and np.isfinite(log.q).all()
 
 
+@pytest.mark.parametrize(("xy", "mass"), [((0.48, -0.22), 0.5), ((0.52, -0.14), 2.9)])
+def test_pick_and_place_on_the_learned_model(xy, mass):
+    """The demonstration's defaults: the adaptive law on the shipped learned arm model."""
+    result = task.pick_and_place(xy, mass, seed=2)
+    assert result.success, result.reason
+    assert result.placement_error_m < 0.005
+    assert abs(result.mass_estimate_kg - mass) < 0.05 * mass
+    assert np.abs(result.log.q - result.log.q_d).max() < task.MAX_TRACKING_ERROR
+
+
 def test_the_path_goes_around_the_wall():
     """The straight joint-space path from the grasp to the goal runs into the wall."""
     with planning.CollisionChecker() as checker:
