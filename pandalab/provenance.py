@@ -29,8 +29,9 @@ from pathlib import Path
 
 import pandalab
 
-NOT_A_CHECKOUT = "not a git checkout (installed package)"
-"""The commit reported when pandalab was not imported from a git working tree."""
+NOT_A_CHECKOUT = "not a git checkout"
+"""The commit reported when pandalab was not imported from a git working tree (an
+installed wheel, an exported copy): no commit can be named."""
 
 LOCAL_CHANGES = " + local changes"
 """Appended to the short hash when tracked files differ from the commit."""

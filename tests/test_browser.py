@@ -257,7 +257,7 @@ def test_every_notebook_page_shows_its_provenance(site):
         p = json.loads(html_lib.unescape(found[0]))
         if not re.fullmatch(r"\d+\.\d+\.\d+\S*", p["version"]):
             problems.append(f"{page}: version {p['version']!r}")
-        if not re.fullmatch(r"[0-9a-f]{7,}( \+ local changes)?|not a git checkout.*",
+        if not re.fullmatch(r"[0-9a-f]{7,}( \+ local changes)?|not a git checkout",
                             p["commit"]):
             problems.append(f"{page}: commit {p['commit']!r}")
         if not re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00", p["executed"]):
