@@ -203,6 +203,8 @@ class JointFilter:
 class LandmarkFilter:
     r"""EKF of a static object's world position from camera detections.
 
+    Every standard deviation is at least :data:`SMALLEST_STD`.
+
     Parameters
     ----------
     p0 : ndarray, shape (3,)
@@ -213,8 +215,6 @@ class LandmarkFilter:
         Standard deviation of the detected centroid [px].
     sigma_depth : float
         Standard deviation of the detected depth [m].
-
-    Every standard deviation is at least :data:`SMALLEST_STD`.
     """
 
     def __init__(self, p0: np.ndarray, sigma_p0: float = 0.05, *, sigma_pixel: float = 1.0,
