@@ -26,12 +26,12 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 
+from pandalab._lifetime import write_atomic
 from pandalab.provenance import git_commit
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -95,10 +95,6 @@ def record(name: str, figures: Mapping, options: Mapping | None = None,
     }
     results.mkdir(parents=True, exist_ok=True)
     path = results / f"{name}.json"
-    with tempfile.NamedTemporaryFile("w", dir=results, suffix=".tmp", delete=False) as f:
-        json.dump(data, f, indent=1)
-        f.write("\n")
-    os.chmod(f.name, 0o644)   # NamedTemporaryFile makes it private
-    os.replace(f.name, path)
+    write_atomic(path, json.dumps(data, indent=1) + "\n")
     print(f"recorded {path}")
     return path
