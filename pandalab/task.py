@@ -108,8 +108,10 @@ class TaskOptions:
         :math:`\gamma` of the adaptive law: faster against noisier.
     friction : {"dry", "none"}
         Joint friction in the simulated world.
-    friction_compensation : bool
-        Feed forward the arm's identified Coulomb friction.
+    friction_compensation : bool, optional
+        Feed forward the arm's identified Coulomb friction. None (the default):
+        exactly when the world has friction; compensating friction that is not
+        there pushes the arm as hard the other way.
     joint_noise_std : float
         Encoder noise [rad].
     depth_noise_std, rgb_noise_std : float
@@ -135,7 +137,7 @@ class TaskOptions:
     adaptive: bool = True
     adaptation_gain: float = 5.0
     friction: str = "dry"
-    friction_compensation: bool = True
+    friction_compensation: bool | None = None
     joint_noise_std: float = 1e-3
     depth_noise_std: float = 0.005
     rgb_noise_std: float = 5.0
@@ -148,8 +150,11 @@ class TaskOptions:
 
     def __post_init__(self):
         for name in ("adaptive", "friction_compensation", "gui"):
-            if not isinstance(getattr(self, name), bool | np.bool_):
-                raise ValueError(f"{name} = {getattr(self, name)!r} must be True or False")
+            value = getattr(self, name)
+            if not (isinstance(value, bool | np.bool_)
+                    or (value is None and name == "friction_compensation")):
+                raise ValueError(f"{name} = {value!r} must be True or False"
+                                 + (" (or None)" if name == "friction_compensation" else ""))
         _choice(self.model, "model", ("learned", "true"))
         _choice(self.friction, "friction", ("dry", "none"))
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
@@ -163,6 +168,13 @@ class TaskOptions:
                 self.planning_attempts, int) or not 1 <= self.planning_attempts <= 20:
             raise ValueError(f"planning_attempts = {self.planning_attempts!r} must be an "
                              "integer in [1, 20]")
+
+
+def _compensates(options: TaskOptions) -> bool:
+    """Whether the controller feeds the identified Coulomb friction forward."""
+    if options.friction_compensation is None:
+        return options.friction != "none"
+    return bool(options.friction_compensation)
 
 
 def _choice(value, name: str, allowed: tuple[str, ...]) -> None:
@@ -309,7 +321,7 @@ class _PickAndPlace:
         self.controller = control.AdaptiveController(
             self.model, self.sim.dt, gamma=options.adaptation_gain, m_max=2 * options.rated_payload,
             adapt=False, rest_speed=0.01,
-            coulomb=robot.coulomb_friction_levels() if options.friction_compensation else None)
+            coulomb=robot.coulomb_friction_levels() if _compensates(options) else None)
         self.joint_filter = JointFilter(
             self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0,
             q0=control.first_reading(self.sim).q,

@@ -188,3 +188,14 @@ def test_weak_motors_end_the_run_with_tracking_lost():
     assert f"in the {task.PHASES[result.log.phase[-1]]} phase" in result.reason
     limits = robot.joint_limits()
     assert np.all((result.log.q >= limits.q_min - 0.05) & (result.log.q <= limits.q_max + 0.05))
+
+
+def test_a_world_without_friction_gets_no_friction_compensation():
+    # The default compensation follows the world: feeding forward friction that is
+    # not there pushed the wrist away at once ("tracking lost" at 0.19 s).
+    assert task._compensates(task.TaskOptions(friction="none")) is False
+    assert task._compensates(task.TaskOptions()) is True
+    assert task._compensates(task.TaskOptions(friction="none", friction_compensation=True))
+    result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", friction="none")
+    assert result.success, result.reason
+    assert abs(result.mass_estimate_kg - 1.0) < 0.05
