@@ -29,7 +29,8 @@ learn instead of seven. Three choices of :math:`\hat V`:
 * ``"potential"``: :math:`\hat V = \mathrm{MLP}([\sin q, \cos q])`.
 * ``"direct"``: the plain MLP :math:`\hat G = o + s \odot \mathrm{MLP}(\cdot) \in
   \mathbb{R}^7` with a per-joint offset and scale, not conservative; on 2000
-  noisy samples about ten times less accurate than ``"potential"``.
+  noisy samples about four times less accurate than ``"potential"`` (2.0 %
+  against 0.48 %).
 
 Mass matrix (:class:`MassNet`). Symmetric positive definite by construction,
 :math:`\hat M = D\,(\cdot)\,D + \epsilon I` with a factor product inside and
@@ -86,13 +87,13 @@ Christoffel symbols of the first kind of :math:`\hat M`, from its exact derivati
 
 Everything is float64. float32 steps about 1.8 times faster here, which within a
 fixed training time bought nothing that matters (0.40 % against 0.48 % gravity
-error at 55 s); float64 keeps the derivatives behind :math:`\hat C` exact to
+error at 55 s, for the MLP potential); float64 keeps the derivatives behind :math:`\hat C` exact to
 1e-12 and hands numpy its own precision.
 
 These networks are small: one torch thread trains them as fast as two on an idle
 2-core machine, and several times faster when anything else is running, so call
 ``torch.set_num_threads(1)`` before training (the library leaves that global alone).
-With the defaults, 2000 gravity samples train in about 45 s on one core; 450
+With the defaults, 2000 gravity samples train in about 21 s on one core; 450
 probe-estimated mass matrices reach 3 % in about 10 s of CPU time and 1.5 % in
 about 20 s, and patience ends training after about 30 s; ``time_budget_s`` caps
 either. Most of the mass network's progress is L-BFGS's: after the 200 Adam epochs
