@@ -10,7 +10,10 @@ like: the default pipeline (adaptive law on the learned arm model) beside the
 true arm model and, as the peer a roboticist would start from, the same
 pipeline without adaptation (the payload-free model throughout).
 
-    python benchmarks/bench_task.py [--runs 20] [--configs learned true fixed]
+    python benchmarks/bench_task.py [--runs 20] [--configs learned true fixed] [--mass KG]
+
+``--mass`` puts every run's box at one mass (the positions and seeds stay): at
+0.1 kg the estimate's few grams of error weigh most.
 """
 
 from __future__ import annotations
@@ -31,12 +34,15 @@ CONFIGS = {
 }
 
 
-def sweep(n: int, seed: int = 0) -> list[tuple[np.ndarray, float, int]]:
-    """``n`` (object_xy, mass, seed) spread over the region and 0.1-3 kg (seeded)."""
+def sweep(n: int, seed: int = 0, mass: float | None = None) -> list[tuple[np.ndarray, float, int]]:
+    """``n`` (object_xy, mass, seed) spread over the region and 0.1-3 kg (seeded), or
+    all at ``mass``."""
     rng = np.random.default_rng(seed)
     xy = np.column_stack([rng.uniform(*task.OBJECT_REGION_X, n),
                           rng.uniform(*task.OBJECT_REGION_Y, n)])
     masses = np.linspace(0.1, 3.0, n)[rng.permutation(n)]
+    if mass is not None:
+        masses[:] = mass
     return [(xy[i], float(masses[i]), i) for i in range(n)]
 
 
@@ -77,10 +83,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--mass", type=float, help="every box at this mass [kg]")
     parser.add_argument("--json", help="write all rows and the summary here")
     add_record_option(parser)
     args = parser.parse_args()
-    runs = sweep(args.runs)
+    runs = sweep(args.runs, mass=args.mass)
     rows, summary = [], {}
     for name in args.configs:
         print(f"{name}:")
@@ -99,7 +106,8 @@ def main() -> None:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)
     if args.record:
-        record("bench_task", {"summary": [{"config": k, **v} for k, v in summary.items()]},
+        name = "bench_task" + ("" if args.mass is None else f"_{args.mass:g}kg".replace(".", "_"))
+        record(name, {"summary": [{"config": k, **v} for k, v in summary.items()]},
                options=vars(args), peers={
                    "true": "the same pipeline on the true arm model",
                    "fixed": "the same pipeline without adaptation (payload-free model)"})

@@ -304,6 +304,18 @@ class AdaptiveController:
         an arm held still by static friction rests anywhere in the friction band,
         and the error it leaves would be integrated into :math:`\hat m` as if it
         were payload (0: always adapt).
+    average_tolerance : float
+        An estimate farther than this from the running mean :attr:`m_average`
+        [kg] restarts the mean from it: a gap that wide is a change of mass, not
+        the wander (a few hundredths of a kilogram with 1 mrad encoder noise).
+
+    Attributes
+    ----------
+    m_hat : float
+        The current estimate [kg], the one the law uses.
+    m_average : float
+        The mean of :math:`\hat m` over the adapting periods since
+        :meth:`restart_average` [kg], the better figure to report (see there).
 
     Examples
     --------
@@ -319,7 +331,7 @@ class AdaptiveController:
     def __init__(self, model: DynamicsModel, dt: float, *, Lambda=10.0,
                  K_D=None, damping: float = 30.0, gamma: float = 5.0,
                  m_hat: float = 0.0, m_max: float = robot.RATED_PAYLOAD_KG, adapt: bool = True,
-                 coulomb=None, rest_speed: float = 0.0):
+                 coulomb=None, rest_speed: float = 0.0, average_tolerance: float = 0.1):
         self.model = model
         self.dt = as_positive(dt, "dt", 0.1)
         self.Lambda = as_gain(Lambda, "Lambda")
@@ -330,11 +342,41 @@ class AdaptiveController:
         self.m_hat = as_positive(m_hat, "m_hat", self.m_max, allow_zero=True)
         self.adapt = bool(adapt)
         self.rest_speed = as_positive(rest_speed, "rest_speed", 1.0, allow_zero=True)
+        self.average_tolerance = as_positive(average_tolerance, "average_tolerance",
+                                             self.m_max)
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         if self.coulomb is not None and np.any(self.coulomb < 0):
             raise ValueError(f"coulomb must be >= 0, got {self.coulomb}")
         # A model that computes both terms itself does it faster (PandaModel: in C++).
         self._terms = getattr(model, "adaptive_terms", self._model_and_kinematic_terms)
+        self.restart_average()
+
+    def restart_average(self) -> None:
+        r"""Start a new mean of :math:`\hat m`, over the adapting periods from now on.
+
+        With a constant gain, :math:`\hat m` does not settle: noise and the
+        model's small errors keep it wandering about the value it converged to
+        (by a few hundredths of a kilogram, a fifth of a 0.1 kg box, with 1 mrad
+        encoder noise and friction). The mean of those iterates is the estimate
+        with far less spread: Polyak and Juditsky's averaging of a stochastic
+        approximation (SIAM J. Control Optim. 30(4), 1992). The law itself keeps
+        using :math:`\hat m`, which follows a change of mass; the mean starts
+        again from :math:`\hat m` whenever the two are more than
+        ``average_tolerance`` apart, so that it follows the change too.
+        """
+        self._sum, self._periods = 0.0, 0
+
+    @property
+    def m_average(self) -> float:
+        """Mean of ``m_hat`` over the adapting periods since :meth:`restart_average` [kg]
+        (``m_hat`` itself before the first)."""
+        return self._sum / self._periods if self._periods else self.m_hat
+
+    def _add_to_average(self, m_hat: float) -> None:
+        if self._periods and abs(m_hat - self.m_average) > self.average_tolerance:
+            self.restart_average()
+        self._sum += m_hat
+        self._periods += 1
 
     def sliding(self, q, dq, q_d, dq_d) -> np.ndarray:
         r""":math:`s = \dot{\tilde q} + \Lambda\tilde q` [rad/s], shape (7,)."""
@@ -370,6 +412,7 @@ class AdaptiveController:
             # only ever moves m_hat towards a true mass inside the interval.
             self.m_hat = float(np.clip(self.m_hat - self.dt * self.gamma * (Y @ s),
                                        0.0, self.m_max))
+            self._add_to_average(self.m_hat)
         return _clip(tau)
 
     def lyapunov(self, M, m_true: float, q, dq, q_d, dq_d) -> float:

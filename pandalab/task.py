@@ -224,8 +224,11 @@ class PickPlaceResult:
         Distance of the object's final position from :data:`GOAL_XY`, in the
         table plane [m] (wherever it ended).
     mass_estimate_kg : float
-        The controller's estimate when the object was put down (or when the run
-        stopped) [kg].
+        The controller's estimate above the goal, before the object is put down:
+        the mean of its estimate over the carry (see
+        :meth:`~pandalab.control.AdaptiveController.restart_average`) [kg]. A run
+        that stopped before gives the estimate at the end of the lift (0 before
+        the lift).
     sim_time_s, wall_time_s : float
         Simulated and wall-clock duration [s].
     object_estimate : ndarray, shape (3,) or None
@@ -525,10 +528,14 @@ class _PickAndPlace:
         z_grasp = OBJECT_SIZE[2] - GRASP_DEPTH + 0.002     # 2 mm above the table
         T_place = hand_down([*GOAL_XY, z_grasp])
         q_pre = self._ik(T_place @ _lift(CLEARANCE), "above the goal")
-        self._move(self._plan(q_pre, "to the goal"))
-        # The estimate above the goal, before the table takes any of the weight:
-        # contact forces are not payload, so the adaptation stops here.
-        self.mass_estimate = self.controller.m_hat
+        path = self._plan(q_pre, "to the goal")
+        self.controller.restart_average()
+        self._move(path)
+        # The estimate above the goal, before the table takes any of the weight
+        # (contact forces are not payload, so the adaptation stops here): the mean
+        # over the carry, which the placement then uses too.
+        self.mass_estimate = self.controller.m_average
+        self.controller.m_hat = self.mass_estimate
         self.controller.adapt = False
         self._enter("place")
         self._straight(T_place)

@@ -57,7 +57,8 @@ def test_as_gain_rejects_what_is_not_spd(K, match):
 
 @pytest.mark.parametrize("kwargs", [dict(gamma=-1.0), dict(gamma=0.0), dict(Lambda=-1.0),
                                     dict(K_D=np.eye(7) - 2 * np.eye(7)[0]), dict(m_hat=3.5),
-                                    dict(m_max=11.0), dict(damping=2000.0)])
+                                    dict(m_max=11.0), dict(damping=2000.0),
+                                    dict(average_tolerance=0.0)])
 def test_adaptive_controller_rejects_bad_parameters(model, kwargs):
     with pytest.raises(ValueError):
         control.AdaptiveController(model, 1e-3, **kwargs)
@@ -184,6 +185,42 @@ def test_projection_keeps_the_estimate_in_its_interval(model, motion):
 def test_frozen_adaptation_keeps_the_estimate(model, motion):
     log = track(control.AdaptiveController(model, 1e-3, m_hat=1.2, adapt=False), motion, 2.0)
     np.testing.assert_array_equal(log.m_hat, 1.2)
+
+
+def test_the_average_is_the_mean_of_the_estimates_of_the_adapting_periods(model, motion):
+    # A tolerance as wide as the interval: the climb from 0 to 1 kg restarts nothing.
+    ctrl = control.AdaptiveController(model, 1e-3, rest_speed=0.01, average_tolerance=3.0)
+    assert ctrl.m_average == ctrl.m_hat == 0.0        # nothing averaged yet
+    log = track(ctrl, motion, 1.0)
+    adapting = np.linalg.norm(log.dq_d, axis=1) > 0.01
+    assert 0 < adapting.sum() < len(log.t)          # the motion rests at its ends
+    assert ctrl.m_average == pytest.approx(log.m_hat[adapting].mean(), rel=1e-12)
+    ctrl.restart_average()
+    assert ctrl.m_average == ctrl.m_hat
+
+
+def test_the_average_restarts_when_the_estimate_leaves_it(model, motion):
+    ctrl = control.AdaptiveController(model, 1e-3, average_tolerance=0.1)
+    track(ctrl, motion, 1.0)
+    before = ctrl.m_average
+    ctrl.m_hat = before + 0.5                         # as if the mass had jumped
+    q_d, dq_d, ddq_d = motion.sample(0.5 * motion.duration)
+    ctrl.command(q_d, dq_d, q_d, dq_d, ddq_d)
+    assert ctrl.m_average == ctrl.m_hat != before   # the mean of one period: the new one
+
+
+def test_the_average_has_less_spread_than_the_noisy_estimate(model, motion):
+    """1 mrad encoder noise: the mean over the second half is closer than m_hat strays."""
+    ctrl = control.AdaptiveController(model, 1e-3)
+    jf = JointFilter(1e-3, sigma_q=1e-3, model=control.EstimatedPayloadModel(model, ctrl),
+                     sigma_acc=2.0, q0=Q0)
+    with PandaSim(table=False, joint_noise_std=1e-3, seed=3) as sim:
+        sim.set_payload(0.2)
+        control.run(sim, ctrl, motion, joint_filter=jf)
+        ctrl.restart_average()
+        log = control.run(sim, ctrl, motion, joint_filter=jf)
+    stray = np.abs(log.m_hat - 0.2).max()
+    assert abs(ctrl.m_average - 0.2) < 0.1 * stray
 
 
 def test_adaptive_control_beats_computed_torque_with_the_nominal_model(model, motion):

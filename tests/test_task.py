@@ -157,7 +157,7 @@ def test_the_estimate_follows_a_mass_change_in_the_hand():
                                  faults=Faults(mass_change=(0.5, 2.0)))
     assert result.success, result.reason
     assert result.faults.mass_changed_at is not None
-    assert abs(result.mass_estimate_kg - 2.0) < 0.1
+    assert abs(result.mass_estimate_kg - 2.0) < 0.02    # the mean restarted with the change
 
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
