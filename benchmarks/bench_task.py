@@ -87,6 +87,11 @@ def main() -> None:
     parser.add_argument("--json", help="write all rows and the summary here")
     add_record_option(parser)
     args = parser.parse_args()
+    import torch
+
+    # One thread for the learned model's small networks: the same wall time at half
+    # the CPU, and two benchmarks side by side on two cores do not thrash.
+    torch.set_num_threads(1)
     runs = sweep(args.runs, mass=args.mass)
     rows, summary = [], {}
     for name in args.configs:
