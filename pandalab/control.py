@@ -104,8 +104,17 @@ about 10 (this default keeps a factor of five)."""
 MAX_MASS_ESTIMATE = 10.0
 """Largest upper bound of the mass projection [kg]."""
 
-FRICTION_SMOOTHING = 0.01
-"""Velocity [rad/s] over which the Coulomb compensation changes sign (tanh)."""
+FRICTION_SMOOTHING = 0.002
+"""Desired velocity [rad/s] over which the Coulomb compensation changes sign (tanh).
+
+Small, because the reference is free of noise, and a joint whose reference only
+creeps (a few mrad/s, common on a planned path) needs the whole level or it
+sticks: with 0.01, a joint creeping at 5 mrad/s got 46 % of it and stuck, and
+the error it built up was learned as payload (+25 % for a 0.1 kg box)."""
+
+FRICTION_SMOOTHING_ESTIMATE = 0.01
+"""Estimated velocity [rad/s] over which the joint filter's friction prediction
+changes sign (tanh): wider, because the estimate is noisy."""
 
 
 def _state(q, dq) -> tuple[np.ndarray, np.ndarray]:
@@ -517,7 +526,8 @@ class EstimatedPayloadModel:
     controller : AdaptiveController
         Supplies ``m_hat`` at each call, and the Coulomb levels it compensates
         (if any): the prediction takes the same friction off the torque,
-        :math:`\mu \odot \tanh(\dot q / v_\epsilon)` at the estimated velocity,
+        :math:`\mu \odot \tanh(\dot q / v_\epsilon)` at the estimated velocity
+        (:data:`FRICTION_SMOOTHING_ESTIMATE`),
         or it would predict the compensation as acceleration (in the wrist,
         0.15 N m on 0.007 kg m^2 is 20 rad/s^2).
     """
@@ -537,7 +547,7 @@ class EstimatedPayloadModel:
             M, bias = M + m * M_1, bias + m * b_1
         tau = as_vector(tau, "tau", N)
         if self.controller.coulomb is not None:
-            tau = tau - self.controller.coulomb * np.tanh(dq / FRICTION_SMOOTHING)
+            tau = tau - self.controller.coulomb * np.tanh(dq / FRICTION_SMOOTHING_ESTIMATE)
         return np.linalg.solve(M, tau - bias)
 
 

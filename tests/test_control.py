@@ -187,6 +187,16 @@ def test_frozen_adaptation_keeps_the_estimate(model, motion):
     np.testing.assert_array_equal(log.m_hat, 1.2)
 
 
+def test_a_creeping_reference_gets_the_whole_coulomb_level(model):
+    """5 mrad/s, a joint that barely moves on a planned path: anything short of the
+    level leaves the joint stuck, and its growing error is learned as payload."""
+    mu = robot.coulomb_friction_levels()
+    dq_d = np.full(7, 0.005)
+    with_, without = (control.AdaptiveController(model, 1e-3, coulomb=c, adapt=False)
+                      .command(Q0, dq_d, Q0, dq_d, ZERO) for c in (mu, None))
+    assert np.all(with_ - without >= 0.98 * mu)
+
+
 def test_the_average_is_the_mean_of_the_estimates_of_the_adapting_periods(model, motion):
     # A tolerance as wide as the interval: the climb from 0 to 1 kg restarts nothing.
     ctrl = control.AdaptiveController(model, 1e-3, rest_speed=0.01, average_tolerance=3.0)
