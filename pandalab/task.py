@@ -27,7 +27,8 @@ the time on the simulator's clock, which starts with the run).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -616,6 +617,27 @@ def _lift(height: float) -> np.ndarray:
     return T
 
 
+@contextmanager
+def _one_torch_thread(model: str) -> Iterator[None]:
+    """Run the learned model's networks on one torch thread, then restore the setting.
+
+    They are tiny: a pool of two threads only adds its overhead, and contends with
+    the simulator for the cores (a pick and place on this 2-core machine: 11.6 s
+    of wall time and 15 s of CPU with two threads, 9.6 s and 9.7 s with one).
+    """
+    if model != "learned":
+        yield
+        return
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _arm_model(name: str):
     if name == "true":
         return PandaModel()
@@ -663,16 +685,18 @@ def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,
                          f"{', '.join(TaskOptions.__dataclass_fields__)}")
     if progress is not None and not callable(progress):
         raise ValueError(f"progress must be a callable taking a phase name, got {progress!r}")
-    run = _PickAndPlace(xy, mass, int(seed), TaskOptions(**options), progress)
-    start = time.perf_counter()
-    reason = None
-    try:
+    task_options = TaskOptions(**options)
+    with _one_torch_thread(task_options.model):
+        run = _PickAndPlace(xy, mass, int(seed), task_options, progress)
+        start = time.perf_counter()
+        reason = None
         try:
-            run.search()
-            run.pick()
-            run.place()
-        except _AbortError as failure:
-            reason = str(failure)
-        return run.result(reason, time.perf_counter() - start)
-    finally:   # also when something raises: no PyBullet client outlives the run
-        run.close()
+            try:
+                run.search()
+                run.pick()
+                run.place()
+            except _AbortError as failure:
+                reason = str(failure)
+            return run.result(reason, time.perf_counter() - start)
+        finally:   # also when something raises: no PyBullet client outlives the run
+            run.close()

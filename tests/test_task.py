@@ -35,7 +35,12 @@ def test_pick_and_place_end_to_end(xy, mass):
 @pytest.mark.parametrize(("xy", "mass"), [((0.48, -0.22), 0.5), ((0.52, -0.14), 2.9)])
 def test_pick_and_place_on_the_learned_model(xy, mass):
     """The demonstration's defaults: the adaptive law on the shipped learned arm model."""
-    result = task.pick_and_place(xy, mass, seed=2)
+    import torch
+
+    threads_before, threads_during = torch.get_num_threads(), set()
+    result = task.pick_and_place(xy, mass, seed=2,
+                                 progress=lambda phase: threads_during.add(torch.get_num_threads()))
+    assert threads_during == {1} and torch.get_num_threads() == threads_before
     assert result.success, result.reason
     assert result.placement_error_m < 0.005
     assert abs(result.mass_estimate_kg - mass) < 0.05 * mass

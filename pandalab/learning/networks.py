@@ -92,7 +92,8 @@ error at 55 s, for the MLP potential); float64 keeps the derivatives behind :mat
 
 These networks are small: one torch thread trains them as fast as two on an idle
 2-core machine, and several times faster when anything else is running, so call
-``torch.set_num_threads(1)`` before training (the library leaves that global alone).
+``torch.set_num_threads(1)`` before training (the library leaves that global alone,
+except for the duration of a :func:`pandalab.task.pick_and_place`, which restores it).
 With the defaults, 2000 gravity samples train in about 21 s on one core; 450
 probe-estimated mass matrices reach 3 % in about 10 s of CPU time and 1.5 % in
 about 20 s, and patience ends training after about 30 s; ``time_budget_s`` caps
