@@ -296,8 +296,10 @@ def test_memory_stays_flat_over_create_and_close_cycles():
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-2000:]
     rss = json.loads(out.strip().splitlines()[-1])
-    # 30 cycles after a warm-up of 10: a client that leaked would cost about 2 MB each.
-    assert rss[-1] - rss[9] < 15.0, rss
+    # RSS jumps up and down by about 20 MB from cycle to cycle as the allocator takes
+    # and returns arenas; a leak raises the floor. Compare the floors of cycles 10-19
+    # and 30-39: a client that leaked would cost about 2 MB a cycle, 40 MB between them.
+    assert min(rss[30:]) - min(rss[10:20]) < 15.0, rss
 
 
 def test_memory_stays_flat_over_pick_and_place_runs():
