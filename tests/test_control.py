@@ -34,6 +34,13 @@ def track(controller, motion, mass, *, dt=1e-3, extra=0.5, truth=None, **sim_opt
                            truth=truth, true_mass=mass)
 
 
+def filtered_adaptive(model):
+    """An adaptive controller and the joint filter that predicts with its estimate."""
+    ctrl = control.AdaptiveController(model, 1e-3)
+    return ctrl, JointFilter(1e-3, sigma_q=1e-3, sigma_acc=2.0, q0=Q0,
+                             model=control.EstimatedPayloadModel(model, ctrl))
+
+
 # -- gains --------------------------------------------------------------------
 
 def test_as_gain_accepts_scalar_diagonal_and_matrix():
@@ -221,9 +228,7 @@ def test_the_average_restarts_when_the_estimate_leaves_it(model, motion):
 
 def test_the_average_has_less_spread_than_the_noisy_estimate(model, motion):
     """1 mrad encoder noise: the mean over the second half is closer than m_hat strays."""
-    ctrl = control.AdaptiveController(model, 1e-3)
-    jf = JointFilter(1e-3, sigma_q=1e-3, model=control.EstimatedPayloadModel(model, ctrl),
-                     sigma_acc=2.0, q0=Q0)
+    ctrl, jf = filtered_adaptive(model)
     with PandaSim(table=False, joint_noise_std=1e-3, seed=3) as sim:
         sim.set_payload(0.2)
         control.run(sim, ctrl, motion, joint_filter=jf)
@@ -240,9 +245,7 @@ def test_adaptive_control_beats_computed_torque_with_the_nominal_model(model, mo
 
 
 def test_run_with_noise_and_the_joint_filter(model, motion):
-    ctrl = control.AdaptiveController(model, 1e-3)
-    jf = JointFilter(1e-3, sigma_q=1e-3, model=control.EstimatedPayloadModel(model, ctrl),
-                     sigma_acc=2.0, q0=Q0)
+    ctrl, jf = filtered_adaptive(model)
     with PandaSim(table=False, joint_noise_std=1e-3, seed=3) as sim:
         sim.set_payload(1.0)
         log = control.run(sim, ctrl, motion, joint_filter=jf, duration=motion.duration + 1.0)
