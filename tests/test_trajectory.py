@@ -125,7 +125,11 @@ def test_stops_at_sharp_corners_and_follows_the_segments_exactly(rng):
         d = path[k + 1] - path[k]
         fraction = (q - path[k]) @ d / (d @ d)
         np.testing.assert_allclose(q, path[k] + fraction[:, None] * d, atol=1e-12)
-        assert np.all(np.diff(fraction) >= 0.0) and 0.0 <= fraction.min() <= fraction.max() <= 1.0
+        # The fraction is a projection computed in floating point: it lies in [0, 1]
+        # and never moves backwards up to its rounding (a few ulp of 1), not exactly.
+        rounding = 1e-12
+        assert np.all(np.diff(fraction) >= -rounding)
+        assert -rounding <= fraction.min() and fraction.max() <= 1.0 + rounding
 
 
 def test_keeps_moving_through_nearly_collinear_waypoints():
