@@ -101,6 +101,7 @@ def test_point_mass_velocity_term_is_symmetric_in_its_two_velocities(rng):
 
 def test_pd_is_zero_on_the_reference_and_opposes_the_error():
     pd = control.PD(100.0, 10.0)
+    # exact: q - q is 0.0, and gains times zeros are zeros
     np.testing.assert_array_equal(pd.command(Q0, ZERO, Q0, ZERO, ZERO), ZERO)
     tau = pd.command(Q0 + 0.01, ZERO, Q0, ZERO, ZERO)
     np.testing.assert_allclose(tau, -1.0)
@@ -126,6 +127,7 @@ def test_a_lost_reference_stops_the_run_and_says_when_on_both_clocks(model):
                                   f"({log.t[-1] + 1e-3:.3f} s into this motion): joint ")
     assert "rad off" in log.stopped
     assert 0.3 + log.t[-1] == pytest.approx(clock - 1e-3)
+    # exact at 0.05: the run's own test, the same subtraction from q_d = Q0 (copied)
     assert np.abs(log.q_est[-1] - Q0).max() <= 0.05 < np.abs(q_stop - Q0).max()
 
 
@@ -186,12 +188,12 @@ def test_projection_keeps_the_estimate_in_its_interval(model, motion):
     log = track(control.AdaptiveController(model, 1e-3, m_max=1.0), motion, 2.0)
     assert log.m_hat.max() == pytest.approx(1.0)
     log = track(control.AdaptiveController(model, 1e-3, m_hat=0.5, gamma=200.0), motion, 0.0)
-    assert log.m_hat.min() >= 0.0 and log.m_hat[-1] < 0.01
+    assert log.m_hat.min() >= 0.0 and log.m_hat[-1] < 0.01   # exact: m_hat is np.clip'ed
 
 
 def test_frozen_adaptation_keeps_the_estimate(model, motion):
     log = track(control.AdaptiveController(model, 1e-3, m_hat=1.2, adapt=False), motion, 2.0)
-    np.testing.assert_array_equal(log.m_hat, 1.2)
+    np.testing.assert_array_equal(log.m_hat, 1.2)     # exact: never updated, only copied
 
 
 def test_a_creeping_reference_gets_the_whole_coulomb_level(model):
@@ -211,9 +213,11 @@ def test_the_average_is_the_mean_of_the_estimates_of_the_adapting_periods(model,
     log = track(ctrl, motion, 1.0)
     adapting = np.linalg.norm(log.dq_d, axis=1) > 0.01
     assert 0 < adapting.sum() < len(log.t)          # the motion rests at its ends
+    # A running sum over ~1500 periods against np.mean's pairwise sum: they differ by
+    # less than n eps = 2e-13 relative, not to the bit.
     assert ctrl.m_average == pytest.approx(log.m_hat[adapting].mean(), rel=1e-12)
     ctrl.restart_average()
-    assert ctrl.m_average == ctrl.m_hat
+    assert ctrl.m_average == ctrl.m_hat              # exact: with no period, m_hat itself
 
 
 def test_the_average_restarts_when_the_estimate_leaves_it(model, motion):
@@ -223,7 +227,8 @@ def test_the_average_restarts_when_the_estimate_leaves_it(model, motion):
     ctrl.m_hat = before + 0.5                         # as if the mass had jumped
     q_d, dq_d, ddq_d = motion.sample(0.5 * motion.duration)
     ctrl.command(q_d, dq_d, q_d, dq_d, ddq_d)
-    assert ctrl.m_average == ctrl.m_hat != before   # the mean of one period: the new one
+    # exact: the mean of one period is (0.0 + m_hat) / 1, the new estimate itself
+    assert ctrl.m_average == ctrl.m_hat != before
 
 
 def test_the_average_has_less_spread_than_the_noisy_estimate(model, motion):

@@ -23,7 +23,10 @@ def test_joint_filter_is_consistent_on_its_own_model():
     nees = np.zeros((runs, steps))
     for r in range(runs):
         f = JointFilter(dt, sigma_q, sigma_acc=sigma_a)
-        x = f.kf.x[:, 0] + rng.multivariate_normal(np.zeros(14), f.P)
+        # Cholesky, not the default SVD: the prior P is diagonal with two 7-fold
+        # eigenvalues, so its singular vectors (and the draw) change completely with
+        # the last bit of the LAPACK kernel; its Cholesky factor is unique.
+        x = f.kf.x[:, 0] + rng.multivariate_normal(np.zeros(14), f.P, method="cholesky")
         for k in range(steps):
             x = f.kf.F @ x + f.kf.B @ rng.normal(0, sigma_a, 7)
             f.predict(np.zeros(7))
@@ -32,7 +35,10 @@ def test_joint_filter_is_consistent_on_its_own_model():
             nees[r, k] = error @ np.linalg.solve(f.P, error)
     lo, hi = stats.chi2.ppf([0.025, 0.975], 14 * runs) / runs
     inside = np.mean((nees.mean(axis=0) > lo) & (nees.mean(axis=0) < hi))
-    assert inside > 0.9
+    # The 150 steps are correlated, so the fraction inside the band varies with the
+    # seed: at least 0.84 over 90 seeds of this consistent filter, but 12 % of them at
+    # or below 0.9; a filter whose acceleration noise is off by 1.5x either way: 0.03-0.2.
+    assert inside > 0.8
     assert nees.mean() == pytest.approx(14, rel=0.1)
 
 

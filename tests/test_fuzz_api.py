@@ -129,7 +129,7 @@ def test_ik_returns_a_configuration_or_raises(T, q0, rng, tol, restarts):
                 (ValueError, IKError))
     if q is not None:
         assert q.shape == (N,)
-        assert np.all(q >= LIMITS.q_min) and np.all(q <= LIMITS.q_max)
+        assert np.all(q >= LIMITS.q_min) and np.all(q <= LIMITS.q_max)  # exact: ik clips
 
 
 @fuzz(100)
@@ -270,7 +270,7 @@ def test_as_gain(K):
     gain = outcome(lambda: control.as_gain(K, "K_P"), ("K_P",))
     if gain is not None:
         assert gain.shape == (N, N)
-        assert np.linalg.eigvalsh(gain).min() > 0
+        assert np.linalg.eigvalsh(gain).min() > 0      # as_gain accepted it by this same test
 
 
 @fuzz(120)
@@ -280,7 +280,7 @@ def test_pd_command(q, dq, q_d, K_P):
     tau = outcome(lambda: control.PD(K_P=K_P).command(q, dq, q_d, np.zeros(N), np.zeros(N)),
                   names)
     if tau is not None:
-        assert tau.shape == (N,) and np.all(np.abs(tau) <= LIMITS.tau_max)
+        assert tau.shape == (N,) and np.all(np.abs(tau) <= LIMITS.tau_max)  # exact: clipped
 
 
 @fuzz(80)

@@ -340,6 +340,7 @@ GAIN = st.one_of(st.just(400.0), FLOATS, vectors(N, st.floats(0.0, 1e3) | FLOATS
 def test_computed_torque(worker, q, dq, q_d, dq_d, ddq_d, K_P):
     check(worker, "c = control.ComputedTorque(kept(PandaModel), K_P=K_P)\n"
                   "result = c.command(q, dq, q_d, dq_d, ddq_d)\n"
+                  # exact at the bound: every command is clipped to the limits
                   "assert np.all(np.abs(result) <= robot.joint_limits().tau_max)",
           ("q", "dq", "q_d", "dq_d", "ddq_d", "K_P"), q=q, dq=dq, q_d=q_d, dq_d=dq_d,
           ddq_d=ddq_d, K_P=K_P)

@@ -112,6 +112,8 @@ def test_same_seed_same_bits_in_two_processes():
     first, second = _twice(HASH, code)
     assert set(first) == {"collect_gravity", "collect_mass", "train_gravity", "rrt_connect",
                           "ik", "joint_filter"}
+    # exact: the same seeded runs in two processes on one machine (the bits may differ on
+    # another CPU, whose BLAS and SIMD kernels round differently; both runs share one)
     assert first == second
 
 
@@ -130,7 +132,7 @@ def test_pick_and_place_same_seed_same_bits_in_two_processes():
     """
     first, second = _twice(HASH, code)
     assert first["result"][0], first["result"]
-    assert first == second
+    assert first == second                  # exact: the same seeded run, one machine
     assert first["clients_after"] == 0      # and nothing was left connected
 
 

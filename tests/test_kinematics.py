@@ -212,7 +212,7 @@ def test_jacobian_dot_gives_the_grasp_point_acceleration(rng):
 def test_link_jacobian_has_zero_columns_past_its_joint(rng):
     q = random_configurations(rng, 1)[0]
     J = kinematics.jacobian(q, "link3")
-    np.testing.assert_array_equal(J[:, 3:], 0.0)
+    np.testing.assert_array_equal(J[:, 3:], 0.0)     # exact: those columns are never written
     assert np.all(np.linalg.norm(J[3:, :3], axis=0) > 0.99)  # unit joint axes
 
 
@@ -222,7 +222,9 @@ def test_link_jacobian_has_zero_columns_past_its_joint(rng):
 
 def test_pose_error_is_zero_for_equal_poses(rng):
     T = kinematics.fk(random_configurations(rng, 1)[0])
-    np.testing.assert_array_equal(kinematics.pose_error(T, T), np.zeros(6))
+    # R R^T is the identity only to rounding (exactly symmetric only if the BLAS kernel
+    # sums (i, j) and (j, i) alike): zero to ~1e-16, not necessarily exactly.
+    np.testing.assert_allclose(kinematics.pose_error(T, T), np.zeros(6), rtol=0, atol=1e-12)
 
 
 def test_pose_error_of_a_known_motion(rng):

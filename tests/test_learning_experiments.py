@@ -24,6 +24,7 @@ def test_targets_stay_inside_the_shrunk_limits_and_above_the_table():
 
 def test_targets_are_seeded_and_cover_the_box_better_than_uniform_draws(rng):
     a = ex.sample_targets(64, np.random.default_rng(1))
+    # exact: the same seeded draw twice
     assert np.array_equal(a, ex.sample_targets(64, np.random.default_rng(1)))
     assert not np.allclose(a, ex.sample_targets(64, np.random.default_rng(2)))
     margin = 0.1
@@ -40,6 +41,7 @@ def test_gravity_labels_equal_the_true_gravity_at_a_tight_rest():
     assert len(ds) == 20 and ds.band is None
     assert np.median(error.max(axis=1)) < 1e-6
     assert error.max() < 1e-5
+    # exact: joint 1 has K_p = K_d = 0, so every command on it is 0 * (reading)
     np.testing.assert_array_equal(ds.tau[:, 0], 0.0)  # joint 1 carries no torque
 
 
@@ -54,7 +56,7 @@ def test_gravity_label_noise_falls_with_the_hold_window():
 def test_dry_friction_biases_gravity_labels_within_the_band_and_two_sides_cancel_it():
     raw = ex.collect_gravity(16, friction="dry", progress=False)
     error = raw.tau - raw.G_true
-    np.testing.assert_array_equal(raw.band, np.tile(MU, (16, 1)))
+    np.testing.assert_array_equal(raw.band, np.tile(MU, (16, 1)))  # exact: a copy of mu
     # The arm rests inside the friction band (the iterative solver lets a few % slip by).
     assert np.all(np.abs(error) <= 1.1 * MU + 2e-3)
     assert np.sqrt(np.mean(error[:, 1:4] ** 2)) > 0.3 * MU[1:4].mean()  # of order mu
@@ -69,12 +71,16 @@ def test_the_quadratic_fit_recovers_a_constant_acceleration_exactly(rng):
     dt, w = 1e-3, 9
     q0, v, a = rng.normal(size=(3, 7))
     t = np.arange(w)[:, None] * dt
+    # "Exactly" is up to rounding: angles of ~1 rad carry ~1e-16 rad of it, which the fit
+    # divides by dt^2 = 1e-6 s^2, so ~1e-10 rad/s^2 absolute whatever a is (a relative
+    # tolerance fails for a small component of a). A real slip (a dropped velocity
+    # term, a wrong factor) is of the order of a itself.
     np.testing.assert_allclose(ex.estimate_acceleration(q0 + v * t + a * t**2 / 2, dt), a,
-                               rtol=1e-9)
+                               rtol=0, atol=1e-8)
     # Bullet's semi-implicit Euler from rest: q_i = q0 + a dt^2 i (i + 1) / 2.
     i = np.arange(w)[:, None]
     np.testing.assert_allclose(ex.estimate_acceleration(q0 + a * dt**2 * i * (i + 1) / 2, dt),
-                               a, rtol=1e-9)
+                               a, rtol=0, atol=1e-8)
 
 
 @pytest.mark.parametrize("w", [5, 30])
@@ -169,6 +175,7 @@ def test_truth_is_attached_afterwards_at_the_measured_configurations():
     ds = ex.collect_gravity(3, with_truth=False, progress=False)
     with ex.PandaModel() as model:
         expected = [model.gravity(q) for q in ds.q]
+    # exact: attach_truth runs this same model.gravity(q) loop
     np.testing.assert_array_equal(ex.attach_truth(ds).G_true, expected)
     with pytest.raises(ValueError, match="no G_true"):
         ex.gravity_label_error(ds)
@@ -178,6 +185,7 @@ def test_a_short_run_is_the_prefix_of_a_longer_one():
     """Targets and each target's noise stream are fixed by the seed."""
     kwargs = dict(joint_noise_std=1e-5, seed=4, with_truth=False, progress=False)
     short, long = ex.collect_gravity(2, **kwargs), ex.collect_gravity(4, **kwargs)
+    # exact: the first two targets run the same seeded steps in both (one process)
     np.testing.assert_array_equal(short.tau, long.tau[:2])
     np.testing.assert_array_equal(short.q, long.q[:2])
     assert not np.allclose(long.tau[:2], ex.collect_gravity(2, **{**kwargs, "seed": 5}).tau)

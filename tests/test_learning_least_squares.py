@@ -47,15 +47,18 @@ def test_link7_parameters_include_the_hand_and_fingers():
     expected = sum(links[k].mass for k in ("panda_link7", "panda_hand", "panda_leftfinger",
                                            "panda_rightfinger"))
     assert theta[6, 0] == pytest.approx(expected)
-    assert theta[0, 0] == links["panda_link1"].mass
+    assert theta[0, 0] == links["panda_link1"].mass    # exact: copied, not computed
 
 
 def test_regressor_shapes_and_structure(rng):
     q = random_configurations(rng, 5)
     Y = ls.gravity_regressor(q)
     assert Y.shape == (5, 7, ls.N_PARAMS)
-    np.testing.assert_array_equal(ls.gravity_regressor(q[2]), Y[2])
+    # One row alone or in a batch of five: the same formula, so rounding at most (|Y| < 10).
+    np.testing.assert_allclose(ls.gravity_regressor(q[2]), Y[2], rtol=0, atol=1e-12)
     # Joint 1 is vertical: no parameter moves it; link 1's columns are zero.
+    # exact: z_1 = (0, 0, 1) exactly (alpha_1 = 0), so w_1 = z_1 x g = 0 exactly, and the
+    # blocks of links before joint i are never written.
     assert np.all(Y[:, 0] == 0) and np.all(Y[..., :4] == 0)
     # Joint i only carries links i..7 (lower block-triangular structure).
     for i in range(1, 7):
@@ -90,7 +93,8 @@ def test_fit_on_noisy_samples_recovers_held_out_gravity(gravity_samples):
     rms = np.sqrt(np.mean((predicted - G[500:]) ** 2))
     assert rms < 0.1 * noise                            # averaged well below the label noise
     assert fit.rms_residual == pytest.approx(noise, rel=0.1)
-    np.testing.assert_allclose(fit.gravity(q[600]), predicted[100], atol=1e-12)
+    # One sample or a batch of 200 through Y theta (|G| up to ~50 N m): rounding only.
+    np.testing.assert_allclose(fit.gravity(q[600]), predicted[100], rtol=0, atol=1e-10)
 
 
 def test_noise_free_fit_is_exact_though_parameters_are_not_unique(gravity_samples):
@@ -145,7 +149,10 @@ def test_mass_regressor_structure(rng):
     q = random_configurations(rng, 4)
     Y = ls.mass_regressor(q).reshape(4, 7, 7, 7, 10)
     assert ls.mass_regressor(q[1]).shape == (7, 7, ls.N_MASS_PARAMS)
+    # exact: entries (i, j) and (j, i) are the same products of the same factors, summed
+    # in the same order (a commutative expression), not two computations.
     np.testing.assert_array_equal(Y, Y.transpose(0, 2, 1, 3, 4))     # M symmetric
+    # exact: the joints beyond the link have J = 0 exactly (np.where), so products of zeros.
     for link in range(7):                               # link l moves with joints <= l only
         assert np.all(Y[:, link + 1:, :, link] == 0)
     turned = q.copy()

@@ -70,8 +70,9 @@ def test_mass_net_is_symmetric_positive_definite(structure, rng):
     with torch.no_grad():
         M = net(q)
     assert M.shape == (1000, 7, 7)
+    # exact: MassNet returns (P + P^T) / 2 + eps I, a commutative sum
     assert torch.equal(M, M.transpose(-1, -2))
-    assert torch.linalg.eigvalsh(M).min() > 0
+    assert torch.linalg.eigvalsh(M).min() > 0            # >= 4e4 x its rounding here
 
 
 @pytest.mark.parametrize("structure", STRUCTURES)
@@ -106,6 +107,8 @@ def test_christoffel_matches_finite_differences(structure, rng):
     scale = float(fd.abs().max())
     assert scale > 1e-2                                  # a non-trivial field
     torch.testing.assert_close(gamma, fd, rtol=0, atol=1e-6 * scale)
+    # exactly symmetric in fact: dM = half + half^T is symmetric bit for bit, and the sums
+    # in Gamma_ijk and Gamma_ikj take the same terms in swapped (commutative) order
     torch.testing.assert_close(gamma, gamma.transpose(-1, -2), rtol=0, atol=1e-14)
 
 
@@ -119,7 +122,11 @@ def test_mdot_minus_2c_is_skew_symmetric(structure, rng):
         M_dot = torch.einsum("bijk,bk->bij", nw.mass_jacobian(net, q), dq)
     N = M_dot - 2 * C
     assert float(C.abs().max()) > 1e-2
-    torch.testing.assert_close(N, -N.transpose(-1, -2), rtol=0, atol=1e-12)
+    # N + N^T = 0 up to the rounding of sums of 7 terms of the size of M_dot (up to ~500
+    # here): relative to that scale, not absolute.
+    scale = float(M_dot.abs().max())
+    torch.testing.assert_close(N, -N.transpose(-1, -2), rtol=0, atol=1e-13 * scale)
+    # the same einsum on the same C as coriolis_vector's: no rounding between them
     torch.testing.assert_close(nw.coriolis_vector(net, q, dq),
                                torch.einsum("bij,bj->bi", C, dq), rtol=0, atol=1e-14)
 
@@ -130,6 +137,7 @@ def test_chain_structure_column_j_ignores_joints_up_to_j(rng):
     q = _t(random_configurations(rng, 3))
     dL = torch.func.vmap(torch.func.jacfwd(lambda x: net.cholesky_factor(x[None])[0]))(q)
     for j in range(7):
+        # exact: those inputs are masked to 0, so their tangents are 0 times the weights
         assert torch.all(dL[:, :, j, : j + 1] == 0)      # d L[:, j] / d q_{<=j}
         if j < 6:
             assert dL[:, j:, j, j + 1:].abs().max() > 0
@@ -145,6 +153,7 @@ def test_kinematic_structure_follows_the_chain(rng):
         F = net.body_factor(q)
     w = net.width
     assert F.shape == (3, 7, 7 * w) and dF.shape == (3, 7, 7 * w, 7)
+    # exact zeros below: padded rows, and angles that never enter a block
     for j in range(7):
         for b in range(7):
             block, dblock = F[:, j, b * w:(b + 1) * w], dF[:, j, b * w:(b + 1) * w]
@@ -164,7 +173,7 @@ def test_kinematic_mass_matrix_ignores_joint_1(rng):
     turned = q.clone()
     turned[:, 0] = -q[:, 0] + 0.7
     with torch.no_grad():
-        assert torch.equal(net(q), net(turned))
+        assert torch.equal(net(q), net(turned))          # exact: q_1 never enters the factor
 
 
 def test_kinematic_net_learns_the_panda_from_few_configurations(samples, rng):
@@ -271,6 +280,7 @@ def test_training_reduces_validation_loss_and_returns_the_best(samples):
     assert len(report.val_loss) == len(report.train_loss) == 45
     assert report.adam_epochs == 40
     assert report.best_val_loss < 0.1 * report.val_loss[0]
+    # exact: one recorded float, copied
     assert report.best_val_loss == min(report.val_loss) == report.val_loss[report.best_epoch]
     assert len(report.val_index) == 60
     assert _gravity_val_loss(net, gravity, report) == pytest.approx(report.best_val_loss,
@@ -307,7 +317,7 @@ def test_same_seed_gives_bit_identical_weights(samples):
     a, _ = nw.train_gravity(gravity, seed=3, batch_size=64, **SMALL)
     b, _ = nw.train_gravity(gravity, seed=3, batch_size=64, **SMALL)
     c, _ = nw.train_gravity(gravity, seed=4, batch_size=64, **SMALL)
-    for key, value in a.state_dict().items():
+    for key, value in a.state_dict().items():           # exact: the same seeded run twice
         assert torch.equal(value, b.state_dict()[key]), key
     assert not torch.equal(a.chain.transforms, c.chain.transforms)
     m1, _ = nw.train_mass(mass, seed=3, **SMALL)
@@ -345,6 +355,7 @@ def test_interval_loss_is_zero_inside_the_band(rng):
     tau = _t(rng.normal(size=(50, 7)))
     band = _t(rng.uniform(0.1, 0.5, size=(50, 7)))
     inside = tau + band * _t(rng.uniform(-1, 1, size=(50, 7)))
+    # exact: relu clamps to 0, and every |u| < 1 leaves a margin far above rounding
     assert float(nw.interval_loss(inside, tau, band)) == 0.0
     outside = tau + band + 0.5                           # 0.5 N m beyond the upper edge
     assert float(nw.interval_loss(outside, tau, band)) == pytest.approx(0.25)
@@ -406,7 +417,7 @@ def test_learned_model_shapes_and_consistency(learned, rng):
     tau = learned.inverse_dynamics(q, dq, ddq)
     np.testing.assert_allclose(tau, M @ ddq + C @ dq + G, atol=1e-12)
     np.testing.assert_allclose(learned.forward_dynamics(q, dq, tau), ddq, atol=1e-8)
-    with torch.no_grad():
+    with torch.no_grad():                                # exact: the same forward pass
         np.testing.assert_array_equal(G, learned.gravity_net(_t(q)[None])[0].numpy())
 
 
@@ -451,7 +462,7 @@ def test_checkpoint_round_trip(tmp_path, net, rng):
     loaded = nw.load_checkpoint(path, type(net))
     assert type(loaded) is type(net) and loaded.hparams == net.hparams
     q = _t(random_configurations(rng, 5))
-    with torch.no_grad():
+    with torch.no_grad():                                # exact: the same weights, same pass
         assert torch.equal(loaded(q), net(q))
 
 
@@ -491,7 +502,7 @@ def test_version_1_checkpoint_still_loads(tmp_path, rng):
     torch.save(payload, path)
     loaded = nw.load_checkpoint(path, nw.MassNet)
     q = _t(random_configurations(rng, 3))
-    with torch.no_grad():
+    with torch.no_grad():                                # exact: the same weights, same pass
         assert torch.equal(loaded(q), net(q))
 
 

@@ -194,6 +194,7 @@ def test_edge_checks_the_middle_first():
 # -- planners ----------------------------------------------------------------
 def test_rrt_connect_path_is_collision_free(wall_path, checker, exact, resolution_1mm):
     assert not planning.edge_is_free(Q_START, Q_GOAL, checker.is_free)   # the wall is in the way
+    # exact: the ends of the path are copies of the query, not computed
     assert np.array_equal(wall_path[0], Q_START) and np.array_equal(wall_path[-1], Q_GOAL)
     assert all(q.shape == (7,) for q in wall_path)
     assert edges_free(wall_path, exact.is_free, resolution_1mm)
@@ -239,6 +240,7 @@ def test_budgets(planner, checker):
     with pytest.raises(PlanningError, match="iteration budget after 3 iterations") as info:
         planner(Q_START, Q_GOAL, checker.is_free, rng=0, max_iterations=3)
     assert info.value.reason == "iteration budget" and info.value.iterations == 3
+    # exact: closest starts as this very norm (the same computation) and only decreases
     assert 0.0 <= info.value.closest <= np.linalg.norm(Q_GOAL - Q_START)
     with pytest.raises(PlanningError) as info:
         planner(Q_START, Q_GOAL, checker.is_free, rng=0, time_budget_s=1e-9)

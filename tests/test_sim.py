@@ -54,6 +54,7 @@ def test_torque_is_clipped_to_the_limits(model):
     with PandaSim(table=False) as sim:
         q = sim.q
         sim.step(np.full(7, 1e3))
+        # exact: the command is np.clip'ed to the limits
         np.testing.assert_array_equal(sim.tau_commanded, robot.joint_limits().tau_max)
         # The arm accelerated under the clipped torque, not the requested one.
         ddq = (sim.dq) / sim.dt
@@ -182,7 +183,7 @@ def test_joint_readings_are_noisy_seeded_and_unbiased():
 
     a, q_true = readings(7)
     b, _ = readings(7)
-    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, b)      # exact: the same seeded run twice
     assert np.std(a[:, :7] - q_true) == pytest.approx(0.01, rel=0.05)
     assert np.abs(np.mean(a[:, :7] - q_true)) < 1e-3
     c, _ = readings(8)
@@ -236,7 +237,7 @@ def test_camera_noise_is_seeded():
     with PandaSim() as sim:
         clean = sim.camera_image().depth
     noisy = depth(3)
-    np.testing.assert_array_equal(noisy, depth(3))
+    np.testing.assert_array_equal(noisy, depth(3))      # exact: the same seeded run twice
     assert np.std(noisy - clean) == pytest.approx(0.002, rel=0.1)
 
 
@@ -395,6 +396,7 @@ def test_an_occluded_object_is_not_in_the_picture_and_stays_put(model):
         before = sim.object_pose(box)
         hidden = sim.camera_image()
         assert not np.any(hidden.segmentation == box)
+        # exact: the pose is saved and set back for the render, not computed
         np.testing.assert_array_equal(sim.object_pose(box)[0], before[0])
         for _ in range(60):
             sim.step(model.gravity(sim.q))

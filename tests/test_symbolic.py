@@ -82,7 +82,7 @@ def test_mass_matrix_is_symmetric_positive_definite(n, rng):
     for _ in range(10):
         M = lambdify_dynamics(arm, random_values(rng, n)).M(rng.uniform(-np.pi, np.pi, n))
         assert M.shape == (n, n)
-        np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-14)   # M_ij, M_ji: one expression
         assert np.linalg.eigvalsh(M)[0] > 1e-6
 
 
@@ -183,8 +183,9 @@ def test_regressor_with_the_actual_motion_is_inverse_dynamics(rng):
     dynamics = lambdify_dynamics(arm, values)
     for _ in range(10):
         q, dq, ddq = random_state(rng, 3)
+        # Two routes to one torque (up to ~100 N m here): rounding only, relative to its size.
         np.testing.assert_allclose(Y_fn(q, dq, dq, ddq) @ a, dynamics.inverse_dynamics(q, dq, ddq),
-                                   rtol=0, atol=1e-12)
+                                   rtol=1e-12, atol=1e-12)
 
 
 def test_regressor_accepts_the_joint_symbols(two_link):

@@ -20,6 +20,7 @@ def test_pick_and_place_end_to_end(xy, mass):
     # Every phase that moves ran, in order, and the object ended at the goal on the table.
     moving = [i for i, name in enumerate(task.PHASES) if name != "plan"]
     assert list(np.unique(log.phase)) == moving
+    # exact: planning runs no simulation, its sim_s keeps its 0.0 default
     assert result.phases["plan"].wall_s > 0 and result.phases["plan"].sim_s == 0
     assert np.all(np.diff(log.phase) >= 0) and np.all(np.diff(log.t) > 0)
     final = log.object_position[-1]

@@ -64,6 +64,7 @@ def test_passes_through_every_waypoint_in_order(rng, kind):
     path = PATHS[kind](rng)
     traj = time_parameterize(path)
     np.testing.assert_allclose(traj.sample_many(traj.waypoint_times)[0], path, atol=1e-12)
+    # exact: the first time is 0.0 by construction, and duration is the last time itself
     assert traj.waypoint_times[0] == 0.0 and traj.waypoint_times[-1] == traj.duration
     assert np.all(np.diff(traj.waypoint_times) > 0.0)
 
@@ -77,9 +78,12 @@ def test_starts_and_ends_at_rest_and_clamps_time(rng, kind):
         np.testing.assert_allclose(q, q_end, atol=1e-12)
         np.testing.assert_allclose(dq, 0.0, atol=1e-12)
         np.testing.assert_allclose(ddq, 0.0, atol=1e-12)
+    # At t = duration the last run's normalised time ((t0 + T) - t0) / T is 1 only to
+    # rounding, and ddq there is 60 (1 - tau) U / T^2 P': up to ~4e-14, not exactly 0
+    # (in 132 of 300 random paths); past the end it is clamped to exactly 1.
     for outside, inside in ((-1.0, 0.0), (traj.duration + 1.0, traj.duration)):
         for a, b in zip(traj.sample(outside), traj.sample(inside), strict=True):
-            np.testing.assert_allclose(a, b, atol=1e-15)
+            np.testing.assert_allclose(a, b, atol=1e-12)
 
 
 @pytest.mark.parametrize("kind", PATHS)
@@ -194,6 +198,7 @@ def test_sample_agrees_with_sample_many(rng):
     t = rng.uniform(0.0, traj.duration, 20)
     many = traj.sample_many(t)
     for i, ti in enumerate(t):
+        # sample is the same elementwise arithmetic on a one-element array: equal to the bit
         for one, row in zip(traj.sample(ti), many, strict=True):
             np.testing.assert_allclose(one, row[i], atol=1e-15)
 
@@ -252,7 +257,7 @@ def test_cartesian_points_lie_on_the_line_with_the_orientation_interpolated():
         R_slerp = Rotation.from_rotvec(sk * r).as_matrix() @ T0[:3, :3]
         assert np.linalg.norm(kinematics.rotation_vector(T[:3, :3] @ R_slerp.T)) < 1e-3
     assert np.abs(np.diff(path, axis=0)).max() <= 0.1
-    assert np.all(path >= LIM.q_min) and np.all(path <= LIM.q_max)
+    assert np.all(path >= LIM.q_min) and np.all(path <= LIM.q_max)   # exact: ik clips
 
 
 def test_a_timed_cartesian_path_stays_on_the_line():

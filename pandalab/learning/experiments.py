@@ -641,7 +641,7 @@ def estimate_acceleration(q_window: np.ndarray, dt: float) -> np.ndarray:
     Examples
     --------
     >>> t = np.arange(5)[:, None] * 1e-3
-    >>> estimate_acceleration(0.1 + 0.2 * t + 3.0 * t**2 / 2, 1e-3).round(9)
+    >>> estimate_acceleration(0.1 + 0.2 * t + 3.0 * t**2 / 2, 1e-3).round(6)
     array([3.])
     """
     q_window = np.asarray(q_window, dtype=float)
