@@ -235,3 +235,17 @@ def test_mass_error_is_the_median_relative_frobenius_error():
 def test_bad_input_is_refused_with_a_clear_message(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_acceleration_fit_is_well_posed_for_any_time_step():
+    # The fit runs in steps, then divides by dt^2: a tiny dt neither makes the
+    # design singular nor returns inf (hypothesis found dt = 9e-182 once).
+    t = np.arange(5)[:, None]
+    for dt in (1e-3, 1e-9, 1e-120):
+        q = 3.0 * (t * dt) ** 2 / 2
+        np.testing.assert_allclose(ex.estimate_acceleration(q, dt), [3.0], rtol=1e-6)
+    assert ex.acceleration_noise_std(3, 9e-182, 0.0) == 0.0   # exact: 0 * finite
+    with pytest.raises(ValueError, match="not finite: sigma or 1/dt too large"):
+        ex.acceleration_noise_std(3, 1e-200, 1e-3)
+    with pytest.raises(ValueError, match="not finite: q_window or 1/dt too large"):
+        ex.estimate_acceleration(np.ones((3, 1)) + [[0.0], [1.0], [4.0]], 1e-200)

@@ -609,10 +609,15 @@ def collect_gravity(n: int, *, seed: int = 0, friction: str | JointFriction | No
 
 
 # -- accelerations -----------------------------------------------------------------
-def _fit_design(w: int, dt: float) -> np.ndarray:
-    """Columns 1, t, t^2/2 at the reading times t_i = i dt, i = 0..w-1."""
-    t = np.arange(w) * dt
-    return np.column_stack([np.ones(w), t, t**2 / 2])
+def _fit_design(w: int) -> np.ndarray:
+    """Columns 1, i, i^2/2 at the reading indices i = 0..w-1.
+
+    The fit is done in steps, not seconds, and its acceleration divided by dt^2
+    afterwards: with t_i = i dt a tiny dt would underflow t^2 and make the design
+    singular, while this one is the same well-conditioned matrix for every dt.
+    """
+    i = np.arange(w, dtype=float)
+    return np.column_stack([np.ones(w), i, i**2 / 2])
 
 
 def estimate_acceleration(q_window: np.ndarray, dt: float) -> np.ndarray:
@@ -650,8 +655,10 @@ def estimate_acceleration(q_window: np.ndarray, dt: float) -> np.ndarray:
     if not np.isfinite(q_window).all():
         raise ValueError("q_window has entries that are not finite")
     dt = as_positive(dt, "dt", 1.0)
-    coef, *_ = np.linalg.lstsq(_fit_design(len(q_window), dt), q_window, rcond=None)
-    return check_finite_result(coef[2], "the fitted acceleration", "q_window or 1/dt")
+    coef, *_ = np.linalg.lstsq(_fit_design(len(q_window)), q_window, rcond=None)
+    with np.errstate(over="ignore"):     # an overflow is reported just below
+        a = coef[2] / dt / dt
+    return check_finite_result(a, "the fitted acceleration", "q_window or 1/dt")
 
 
 def acceleration_noise_std(window: int, dt: float, sigma: float) -> float:
@@ -686,8 +693,10 @@ def acceleration_noise_std(window: int, dt: float, sigma: float) -> float:
     window = _as_count(window, "window", 3, MAX_STEPS)
     dt = as_positive(dt, "dt", 1.0)
     sigma = as_positive(sigma, "sigma", 1.0, allow_zero=True)
-    A = _fit_design(window, dt)
-    return float(sigma * np.sqrt(np.linalg.inv(A.T @ A)[2, 2]))
+    A = _fit_design(window)
+    with np.errstate(over="ignore"):     # an overflow is reported just below
+        std = sigma * np.sqrt(np.linalg.inv(A.T @ A)[2, 2]) / dt / dt
+    return float(check_finite_result(std, "the acceleration noise std", "sigma or 1/dt"))
 
 
 # -- mass matrix ---------------------------------------------------------------------
