@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from pandalab._checks import as_count, as_positive, as_vector
+from pandalab._checks import as_count, as_positive, as_vector, check_finite_result
 from pandalab.kinematics import check_pose
 from pandalab.sim import CameraImage
 
@@ -171,7 +171,9 @@ def project(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
     ``T_world_camera`` that is not an intrinsics matrix or a rigid pose.
     """
     K, _, (x, y, z) = _camera_point(p_world, K, T_world_camera)
-    return np.array([K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2], z])
+    # x / z first: f x overflows for a point at 1e306 m whose ray is perfectly finite.
+    z_meas = np.array([K[0, 0] * (x / z) + K[0, 2], K[1, 1] * (y / z) + K[1, 2], z])
+    return check_finite_result(z_meas, "the projection", "p_world")
 
 
 def project_jacobian(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
@@ -184,10 +186,10 @@ def project_jacobian(p_world, K: np.ndarray, T_world_camera: np.ndarray) -> np.n
     K, T, (x, y, z) = _camera_point(p_world, K, T_world_camera)
     R = T[:3, :3]
     fx, fy = K[0, 0], K[1, 1]
-    d_cam = np.array([[fx / z, 0.0, -fx * x / z**2],
-                      [0.0, fy / z, -fy * y / z**2],
+    d_cam = np.array([[fx / z, 0.0, -fx * (x / z) / z],
+                      [0.0, fy / z, -fy * (y / z) / z],
                       [0.0, 0.0, 1.0]])
-    return d_cam @ R.T
+    return check_finite_result(d_cam @ R.T, "the projection's Jacobian", "p_world")
 
 
 def back_project(u: float, v: float, depth: float, K: np.ndarray,

@@ -132,3 +132,13 @@ def test_scan_locates_the_box_within_5mm_after_20_noisy_detections():
         top = sim.object_pose(box)[0] + [0, 0, 0.02]
         assert np.linalg.norm(landmark.p - top) < 5e-3
         assert landmark.n_updates == 19
+
+
+def test_projection_of_a_far_point_stays_finite():
+    # f x / z is computed as f (x / z): a point 1e306 m away along a finite ray does
+    # not overflow (the fuzz test found inf there).
+    K = np.array([[144.85281374, 0.0, 80.0], [0.0, 144.85281374, 60.0], [0.0, 0.0, 1.0]])
+    far = np.full(3, 1.24104813e306)
+    z = perception.project(far, K, np.eye(4))
+    np.testing.assert_allclose(z[:2], K[:2, :2] @ [1.0, 1.0] + K[:2, 2], rtol=1e-12)
+    assert np.all(np.isfinite(perception.project_jacobian(far, K, np.eye(4))))
