@@ -1,12 +1,14 @@
 # pandalab: build the book, run the tests, open the notebooks.
 #
 #   make book    execute the notebooks that changed (jupyter-cache) and write book/_build/html
-#   make test    lint, unit tests + doctests, every notebook via nbmake, a warnings-as-errors
-#                build of the book from those executed notebooks, that book in headless
-#                Chromium, and the wheel in a new venv running one notebook per part
+#   make test    lint, unit tests + doctests, the numerical tests again under a second
+#                OpenBLAS kernel, every notebook via nbmake, a warnings-as-errors build of
+#                the book from those executed notebooks, that book in headless Chromium,
+#                and the wheel in a new venv running one notebook per part
 #   make lab     JupyterLab on the book's notebooks
 #   make serve   serve book/_build/html on http://127.0.0.1:8000 (PORT=...)
 #   make browser-test  check book/_build/html on disk and in headless Chromium
+#   make portability   the numerical tests under another OpenBLAS kernel (KERNEL=...)
 #   make venv    only create/update .venv (the others do it when needed)
 #   make lock    regenerate requirements.txt in a fresh virtual environment
 #   make clean   remove build outputs (keeps .venv and the npm download in .cache)
@@ -50,7 +52,7 @@ MATHJAX := $(MATHJAX_DIR)/tex-chtml.js
 
 NOTEBOOKS = $(shell find $(BOOK) -name '*.ipynb' -not -path '$(BUILD)/*' -not -path '*/.ipynb_checkpoints/*' | sort)
 
-.PHONY: help venv .venv book test lint unit notebooks book-test browser-test wheel-test lab serve lock clean distclean
+.PHONY: help venv .venv book test lint unit portability notebooks book-test browser-test wheel-test lab serve lock clean distclean
 
 help:
 	@sed -n '3,14p' Makefile | sed 's/^# \{0,1\}//'
@@ -107,7 +109,7 @@ endif
 	@echo "book: open $(BUILD)/html/index.html, or run 'make serve'"
 
 # ------------------------------------------------------------------------ test
-test: lint unit notebooks book-test wheel-test
+test: lint unit portability notebooks book-test wheel-test
 	@echo "make test: all checks passed"
 
 lint: $(STAMP)
@@ -120,6 +122,36 @@ lint: $(STAMP)
 
 unit: $(STAMP)
 	$(BIN)/pytest -n $(JOBS)
+
+# The numerical tests and the library's doctests once more, under an OpenBLAS
+# kernel that is not this CPU's default and with numpy's AVX2 loops off: other
+# CPUs pick other kernels, and a float that differs in its last bit must not
+# flip a test. KERNEL=auto takes Prescott (SSE3), or Nehalem where Prescott is
+# the default; KERNEL=Haswell etc. picks one (only kernels this CPU can run).
+# The pass checks that OpenBLAS really switched before it runs the tests.
+KERNEL ?= auto
+# Not test_task, test_hardening or test_pretrained: whole pick and places and
+# model grading, minutes each. `make portability NUMERICAL_TESTS=tests` runs all.
+NUMERICAL_TESTS := $(addprefix tests/test_,$(addsuffix .py,robot kinematics dynamics sim \
+  symbolic symbolic_lyapunov learning_data learning_least_squares learning_networks \
+  learning_experiments perception estimation planning trajectory control))
+OPENBLAS_CORE = $(BIN)/python -c 'import numpy as np; np.ones((2, 2)) @ np.ones((2, 2))' 2>&1 \
+  | sed -n 's/^Core: //p'
+portability: $(STAMP)
+	@if [ "$$(uname -m)" != x86_64 ]; then \
+	  echo "portability: the OpenBLAS kernels named here are x86-64's; on $$(uname -m)" \
+	       "run e.g. 'make portability KERNEL=<one of your OpenBLAS cores>'" >&2; \
+	  [ "$(KERNEL)" != auto ] || exit 1; fi
+	@default=$$(OPENBLAS_VERBOSE=2 $(OPENBLAS_CORE)); kernel=$(KERNEL); \
+	if [ "$$kernel" = auto ]; then \
+	  case "$$default" in Katmai|Prescott|Core2) kernel=Nehalem;; *) kernel=Prescott;; esac; fi; \
+	used=$$(OPENBLAS_VERBOSE=2 OPENBLAS_CORETYPE=$$kernel $(OPENBLAS_CORE)); \
+	if [ -z "$$used" ] || [ "$$used" = "$$default" ]; then \
+	  echo "error: OPENBLAS_CORETYPE=$$kernel ran OpenBLAS kernel '$$used', the default" \
+	       "'$$default': pick another with KERNEL=..." >&2; exit 1; fi; \
+	echo "portability: OpenBLAS kernel $$used (default here: $$default), numpy without X86_V3 (AVX2)"; \
+	OPENBLAS_CORETYPE=$$kernel NPY_DISABLE_CPU_FEATURES=X86_V3 ATEN_CPU_CAPABILITY=default \
+	  $(BIN)/pytest -n $(JOBS) -p no:cacheprovider -q $(NUMERICAL_TESTS) pandalab
 
 # Executes copies of the notebooks, so the sources stay without outputs; the
 # copies keep the book's layout, so relative paths (../_extra/replays) work.
