@@ -48,3 +48,22 @@ def test_results_render_in_notebooks():
     ok = check.CheckResult(True, "fine")
     assert str(ok).startswith("Correct")
     assert "Not yet" in check.CheckResult(False, "no")._repr_markdown_()
+
+
+def test_choice_explains_the_option_picked_and_refuses_others():
+    options = {"a": "right, because", "b": "wrong, because"}
+    assert check.choice(" A ", "a", options, "x")
+    assert check.choice("b", "a", options, "x").message == "wrong, because"
+    assert not check.choice("b", "a", options, "x")
+    assert "one of 'a', 'b'" in check.choice("c", "a", options, "x").message
+    assert "no answer yet" in check.choice(None, "a", options, "x").message
+
+
+def test_every_checker_is_registered_with_its_kind_and_importable_from_check():
+    assert check.EXERCISES, "no exercise registered"
+    for name, kind in check.EXERCISES.items():
+        assert kind in ("compute", "why"), (name, kind)
+        assert callable(getattr(check, name)), f"check.{name} is not importable"
+        assert name in check.__all__
+    with pytest.raises(ValueError, match="kind must be one of"):
+        check.exercise("guess")

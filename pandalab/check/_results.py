@@ -1,25 +1,36 @@
-"""Offline self-checks for the exercises: each says whether an answer is right, and if
-not, what is wrong with it.
-
-Every check computes the reference answer itself from the library (no network, no
-stored solutions) and returns a :class:`CheckResult`, which shows as one line in a
-notebook and is truthy when the answer is right, so a solution cell can
-``assert`` it.
-
-
->>> result = kinetic_energy(0.0, robot.Q_READY, np.zeros(7))
->>> bool(result)
-True
-"""
+"""What every checker shares: the result, the comparison that explains a difference,
+multiple choice with explanations, and the registry of exercises."""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from pandalab import robot
-from pandalab.dynamics import PandaModel
+# Cell tags of the notebooks: the cell the reader edits, and its solution (folded,
+# labelled "Solution"). tests/test_book.py and tests/test_browser.py check both.
+EXERCISE_TAG = "exercise"
+SOLUTION_TAG = "solution"
+
+EXERCISES: dict[str, str] = {}
+"""Every checker by name, with its kind: ``"compute"`` or ``"why"``."""
+
+KINDS = ("compute", "why")
+F = TypeVar("F", bound=Callable[..., "CheckResult"])
+
+
+def exercise(kind: str) -> Callable[[F], F]:
+    """Register a checker in :data:`EXERCISES` as an exercise of ``kind``."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+
+    def register(checker: F) -> F:
+        EXERCISES[checker.__name__] = kind
+        return checker
+
+    return register
 
 
 @dataclass(frozen=True)
@@ -88,38 +99,34 @@ def compare(answer, expected, name: str, rtol: float = 1e-6, atol: float = 1e-9)
     return CheckResult(False, f"{name}: {slip}; {detail}" if slip else f"{name}: {detail}")
 
 
-def _model(payload_mass: float = 0.0) -> PandaModel:
-    return PandaModel(payload_mass=payload_mass)
 
 
-def kinetic_energy(answer, q, dq) -> CheckResult:
-    r"""Exercise: the arm's kinetic energy :math:`T = \tfrac12 \dot q^\top M(q) \dot q` [J]."""
-    with _model() as model:
-        expected = 0.5 * dq @ model.mass_matrix(q) @ dq
-    return compare(answer, expected, "kinetic energy", rtol=1e-6, atol=1e-9)
+def choice(answer, correct: str, options: Mapping[str, str], name: str) -> CheckResult:
+    """Check a multiple-choice answer and explain the option that was picked.
 
+    Parameters
+    ----------
+    answer : str or None
+        The reader's choice, one key of ``options`` (case and spaces ignored).
+    correct : str
+        The right key.
+    options : mapping of str to str
+        Every key with the explanation shown when it is picked: why it is right,
+        or what it gets wrong.
+    name : str
+        What is being chosen, for the messages.
 
-def heaviest_gravity_joint(answer) -> CheckResult:
-    """Exercise: which joint (1 to 7) carries the largest gravity torque at the ready pose."""
-    with _model() as model:
-        G = model.gravity(robot.Q_READY)
-    expected = int(np.argmax(np.abs(G))) + 1
-    if answer == expected:
-        return CheckResult(True, f"joint {expected} holds {abs(G[expected - 1]):.1f} N m")
-    if answer == expected - 1:
-        return CheckResult(False, "joints are numbered from 1 here; your answer looks 0-based")
+    >>> opts = {"a": "the inverse must stand right of M", "b": "M times Q-dd, solved"}
+    >>> print(choice("B", "b", opts, "the formula"))
+    Correct: M times Q-dd, solved
+    >>> print(choice("a", "b", opts, "the formula"))
+    Not yet: the inverse must stand right of M
+    """
     if answer is None:
-        return CheckResult(False, "no answer yet: replace None with a joint number")
-    if not isinstance(answer, int | np.integer) or not 1 <= answer <= 7:
-        return CheckResult(False, f"answer with a joint number from 1 to 7, got {answer!r}")
-    return CheckResult(False, f"joint {answer} holds {abs(G[answer - 1]):.1f} N m; "
-                              "look for the joint with the largest |G_i|")
-
-
-def payload_gravity(answer, q, mass: float) -> CheckResult:
-    r"""Exercise: the extra gravity torque of a point mass at the grasp point,
-    :math:`\Delta G = -m J_p(q)^\top g` [N m], shape (7,)."""
-    q = np.asarray(q, dtype=float)
-    with _model() as bare, _model(mass) as loaded:
-        expected = loaded.gravity(q) - bare.gravity(q)
-    return compare(answer, expected, "payload gravity torque", rtol=1e-6, atol=1e-8)
+        keys = ", ".join(repr(k) for k in options)
+        return CheckResult(False, f"no answer yet: set answer to one of {keys} ({name})")
+    key = str(answer).strip().lower()
+    if key not in options:
+        keys = ", ".join(repr(k) for k in options)
+        return CheckResult(False, f"{name}: answer with one of {keys}, got {answer!r}")
+    return CheckResult(key == correct, options[key])
