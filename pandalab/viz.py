@@ -568,7 +568,8 @@ def plot_joint_series(t, Y, *, ax: Axes | None = None, ylabel: str = "",
     ylabel, title : str
         Axis label (with its unit) and title.
     labels : sequence of str, length k, optional
-        Legend entries; ``q1 .. qk`` by default.
+        Legend entries; the joint numbers ``1 .. k`` (under the title "joint") by
+        default. The legend stands in one row above the axes, never over the data.
 
     Returns
     -------
@@ -580,7 +581,8 @@ def plot_joint_series(t, Y, *, ax: Axes | None = None, ylabel: str = "",
         raise ValueError(f"t must have shape (N,), got {t.shape}")
     if Y.ndim != 2 or len(Y) != len(t):
         raise ValueError(f"Y must have shape (N, k) with N = {len(t)}, got {Y.shape}")
-    labels = [f"q{j + 1}" for j in range(Y.shape[1])] if labels is None else list(labels)
+    default = labels is None
+    labels = [str(j + 1) for j in range(Y.shape[1])] if default else list(labels)
     if len(labels) != Y.shape[1]:
         raise ValueError(f"labels must have {Y.shape[1]} entries, got {len(labels)}")
     ax = _new_axes(ax)
@@ -591,8 +593,61 @@ def plot_joint_series(t, Y, *, ax: Axes | None = None, ylabel: str = "",
     if title is not None:
         ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(ncol=min(len(labels), 7), fontsize="small")
+    legend_above(ax, ncol=min(len(labels), 7), title="joint" if default else None)
     return ax
+
+
+def legend_above(ax: Axes, **kw) -> Axes:
+    """A legend in a row above the axes, outside the data (``kw`` go to ``ax.legend``)."""
+    ax.legend(**{"loc": "lower center", "bbox_to_anchor": (0.5, 1.0), "frameon": False,
+                 "ncol": 4, "borderaxespad": 0.2, "columnspacing": 1.2,
+                 "handlelength": 1.5, "title_fontsize": "small", **kw})
+    return ax
+
+
+def table(rows, columns: Sequence[str], *, formats: Sequence[str] | None = None):
+    """A table as one Markdown output: the book renders it as one HTML table.
+
+    Parameters
+    ----------
+    rows : iterable of sequences
+        One sequence of cells per row, as many cells as ``columns``.
+    columns : sequence of str
+        Column headers (Markdown, e.g. ``"$\\hat m$ [kg]"``).
+    formats : sequence of str, optional
+        A format spec per column for numbers (e.g. ``".3f"``, ``".1%"``); strings
+        and other cells are shown as they are.
+
+    Returns
+    -------
+    IPython.display.Markdown
+
+    >>> print(table([("a", 1.23456), ("b", 2.0)], ["name", "value"], formats=["", ".2f"]).data)
+    | name | value |
+    |---|---|
+    | a | 1.23 |
+    | b | 2.00 |
+    """
+    from IPython.display import Markdown
+
+    columns = list(columns)
+    formats = [""] * len(columns) if formats is None else list(formats)
+    if len(formats) != len(columns):
+        raise ValueError(f"formats must have {len(columns)} entries, got {len(formats)}")
+
+    def cell(value, spec: str) -> str:
+        if spec and isinstance(value, int | float | np.integer | np.floating):
+            return format(value, spec)
+        return str(value).replace("|", "\\|")
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for i, row in enumerate(rows):
+        row = list(row)
+        if len(row) != len(columns):
+            raise ValueError(f"row {i} has {len(row)} cells, columns has {len(columns)}")
+        lines.append("| " + " | ".join(cell(v, f) for v, f in zip(row, formats,
+                                                                    strict=True)) + " |")
+    return Markdown("\n".join(lines))
 
 
 def plot_matrix(A, *, ax: Axes | None = None, title: str | None = None,

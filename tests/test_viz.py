@@ -266,7 +266,12 @@ def test_plot_joint_series(viz_close_figures):
     t = np.linspace(0, 1, 50)
     ax = viz.plot_joint_series(t, rng.normal(size=(50, 7)), ylabel="q [rad]", title="joints")
     assert len(ax.get_lines()) == 7
-    assert [x.get_text() for x in ax.get_legend().get_texts()] == [f"q{i}" for i in range(1, 8)]
+    legend = ax.get_legend()
+    assert [x.get_text() for x in legend.get_texts()] == [str(i) for i in range(1, 8)]
+    assert legend.get_title().get_text() == "joint"
+    # Above the axes, not over the data.
+    ax.figure.canvas.draw()
+    assert legend.get_window_extent().y0 >= ax.get_window_extent().y1 - 1
     assert ax.get_ylabel() == "q [rad]" and ax.get_title() == "joints"
     _, given = plt.subplots()
     out = viz.plot_joint_series(t, rng.normal(size=(50, 2)), ax=given, labels=["a", "b"])
@@ -331,6 +336,7 @@ def test_mark_phases_shades_every_other_phase_and_names_each(viz_close_figures):
     assert [text.get_text() for text in ax.texts] == ["a", "c", "d"]
     spans = [patch.get_x() for patch in ax.patches]         # phases 0 and 3 shaded, 2 not
     assert spans == [0.0, 5.0] and ax.patches[1].get_width() == pytest.approx(4.0)
+    # exact: midpoints of small integers, (0 + 3) / 2 etc., have no rounding
     assert [text.get_position()[0] for text in ax.texts] == [1.5, 4.0, 7.0]
     with pytest.raises(ValueError, match=r"phase holds indices from 0 to 3, outside \[0, 2\]"):
         viz.mark_phases(ax, t, phase, ["a", "b", "c"])
@@ -359,7 +365,7 @@ def test_plot_detection_outlines_the_mask_and_marks_the_centroid():
     detection = perception.detect(image, (0.85, 0.1, 0.1))
     ax = viz.plot_detection(image, detection)
     u, v = ax.lines[0].get_data()
-    assert (u[0], v[0]) == (detection.u - 0.5, detection.v - 0.5)
+    assert (u[0], v[0]) == (detection.u - 0.5, detection.v - 0.5)   # exact: the same subtraction
     assert "pixels" in ax.get_title()
     assert viz.plot_detection(image, None).get_title() == "no detection"
     plt.close("all")
@@ -407,3 +413,15 @@ def test_plot_mass_estimate_marks_each_true_mass_and_its_band(viz_close_figures)
         viz.plot_mass_estimate(runs, {"1 kg": 1.0})
     with pytest.raises(ValueError, match="band = 2.0 is outside"):
         viz.plot_mass_estimate(runs, 1.0, band=2.0)
+
+
+def test_table_is_one_markdown_output_with_formatted_numbers():
+    out = viz.table([("joint 1", 0.12345, 3), ("a|b", 1.0, 4)], ["name", "x [m]", "n"],
+                    formats=["", ".2f", "d"])
+    lines = out.data.splitlines()
+    assert lines[:2] == ["| name | x [m] | n |", "|---|---|---|"]
+    assert lines[2] == "| joint 1 | 0.12 | 3 |" and lines[3] == "| a\\|b | 1.00 | 4 |"
+    with pytest.raises(ValueError, match="row 0 has 2 cells, columns has 3"):
+        viz.table([(1, 2)], ["a", "b", "c"])
+    with pytest.raises(ValueError, match="formats must have 2 entries"):
+        viz.table([(1, 2)], ["a", "b"], formats=[""])
