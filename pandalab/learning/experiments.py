@@ -67,7 +67,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.linalg
 from scipy.stats import qmc
-from tqdm.auto import tqdm
+from tqdm import tqdm  # text bars: tqdm.auto warns in a kernel without ipywidgets
 
 from pandalab import kinematics, robot
 from pandalab._checks import as_positive, as_rng, as_seed, as_vector, check_finite_result
