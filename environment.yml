@@ -6,8 +6,9 @@
 # The pip section lists pandalab's direct dependencies (pyproject.toml: runtime
 # plus the book and test extras) at the versions pinned in requirements.txt;
 # pip resolves the rest. tests/test_packaging.py keeps the three files in step.
-# torch: from PyPI, torch==2.13.0 on Linux is the large CUDA build; for the CPU
-# build point pip at PyTorch's CPU wheel index before creating the environment.
+# torch: from PyPI alone, torch==2.13.0 on Linux is the multi-GB CUDA build; the
+# extra index below is PyTorch's CPU wheel index, where the same pin matches the
+# CPU build (2.13.0+cpu), which pip prefers. Binder builds this file too.
 name: pandalab
 channels:
   - conda-forge
@@ -16,6 +17,7 @@ dependencies:
   - pip
   - nodejs  # npm, used once by 'make book' to fetch MathJax for offline math
   - pip:
+      - --extra-index-url https://download.pytorch.org/whl/cpu
       # runtime
       - numpy==2.4.6
       - scipy==1.17.1

@@ -42,8 +42,9 @@ html:
   extra_footer: ""
 
 # Launch buttons on every notebook page: Binder builds environment.yml (at the
-# repository root), Colab opens the notebook from the repository, whose first
-# cell installs pandalab there. Thebe stays off: book/_ext/offline_pages.py
+# repository root, CPU build of torch), Colab opens the notebook from the
+# repository, whose first cell installs pandalab there. While repository.url
+# below is the placeholder, book/_ext/launch_links.py leaves both buttons out. Thebe stays off: book/_ext/offline_pages.py
 # then removes its CDN script from the pages.
 launch_buttons:
   notebook_interface: jupyterlab
@@ -53,7 +54,7 @@ launch_buttons:
   thebe: false
 
 # PLACEHOLDER: the one place that names the repository. Binder and Colab
-# links are built from it; replace OWNER when the repository is published.
+# links are built from it, and shown once OWNER is replaced by the real owner.
 repository:
   url: https://github.com/OWNER/pandalab  # PLACEHOLDER
   path_to_book: book
@@ -65,6 +66,9 @@ sphinx:
   recursive_update: true
   local_extensions:
     offline_pages: _ext   # no CDN script, no console error (see the file)
+    launch_links: _ext    # no Binder/Colab button while repository.url is the placeholder
+    reading_time: _ext    # "Reading time: about N min" under every chapter's title
+    diagram_pages: _ext   # {pandalab-diagram}: pandalab.diagrams drawn into a page
     provenance_pages: _ext   # each notebook's provenance block, tabled in the appendix
   extra_extensions:
     - sphinx.ext.autodoc
@@ -73,6 +77,8 @@ sphinx:
   config:
     # A notebook that raises fails the build (default: only a warning).
     nb_execution_raise_on_error: true
+    # Markdown outputs (viz.table) are MyST, like the pages: tables and math render.
+    nb_render_markdown_format: myst
     # Copied as is to the site root: meshcat replays (replays/) written by the
     # notebooks, and MathJax 3 (mathjax/) that `make book` copies from npm.
     # Not _static/: Sphinx would inject every .js file there as a script tag.
@@ -87,6 +93,9 @@ sphinx:
     autodoc_typehints: description
     napoleon_google_docstring: false
     napoleon_numpy_docstring: true
+    # "Attributes" sections as fields of their class, not as entries of their own:
+    # a documented property (AdaptiveController.m_average) would be described twice.
+    napoleon_use_ivar: true
     myst_heading_anchors: 3
     html_theme_options:
       # A download button on every page (.ipynb for the notebooks, and print to PDF).

@@ -32,6 +32,33 @@ parts:
       - file: integration/faults
   - caption: Appendix
     chapters:
+      - file: appendix/proposal-corrections
+      - file: appendix/notation
+      - file: appendix/glossary
       - file: appendix/api
+        sections:
+          - file: appendix/api/robot
+          - file: appendix/api/kinematics
+          - file: appendix/api/dynamics
+          - file: appendix/api/friction
+          - file: appendix/api/symbolic
+          - file: appendix/api/sim
+          - file: appendix/api/learning-data
+          - file: appendix/api/learning-experiments
+          - file: appendix/api/learning-networks
+          - file: appendix/api/learning-least-squares
+          - file: appendix/api/learning-pretrained
+          - file: appendix/api/perception
+          - file: appendix/api/estimation
+          - file: appendix/api/planning
+          - file: appendix/api/trajectory
+          - file: appendix/api/control
+          - file: appendix/api/task
+          - file: appendix/api/viz
+          - file: appendix/api/style
+          - file: appendix/api/diagrams
+          - file: appendix/api/check
+          - file: appendix/api/errors
+          - file: appendix/api/provenance
       - file: appendix/provenance
       - file: appendix/bibliography

@@ -56,6 +56,9 @@ def _lock() -> dict[str, str]:
     return pins
 
 
+CPU_TORCH_INDEX = "--extra-index-url https://download.pytorch.org/whl/cpu"
+
+
 def _environment() -> tuple[list, dict[str, str], list[str]]:
     """(conda dependencies, pip pins by canonical name, other pip lines)."""
     env = yaml.safe_load((ROOT / "environment.yml").read_text())
@@ -110,7 +113,7 @@ def test_environment_yml_lists_the_direct_dependencies_at_the_lock_versions():
     lock = _lock()
     stale = {name: (v, lock[name]) for name, v in pins.items() if v != lock[name]}
     assert not stale, f"environment.yml (version, lock version) disagree: {stale}"
-    assert other == ["-e ."], f"unexpected pip lines in environment.yml: {other}"
+    assert other == [CPU_TORCH_INDEX, "-e ."], f"unexpected pip lines in environment.yml: {other}"
 
 
 def test_torch_is_the_cpu_release_2_13_0_everywhere():
@@ -118,6 +121,9 @@ def test_torch_is_the_cpu_release_2_13_0_everywhere():
     assert str(_direct()["torch"].specifier) == "==2.13.0"
     assert _lock()["torch"] == "2.13.0"
     assert _environment()[1]["torch"] == "2.13.0"
+    # Binder and conda users build environment.yml: the pin there must find the CPU
+    # build, which PyTorch's CPU index serves as 2.13.0+cpu (== 2.13.0 matches it).
+    assert CPU_TORCH_INDEX in _environment()[2]
 
 
 def test_jupyter_book_is_1_x_everywhere():

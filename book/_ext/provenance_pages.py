@@ -22,6 +22,7 @@ Pages holding either directive are re-read on every build.
 from __future__ import annotations
 
 import html
+import io
 import json
 import re
 from pathlib import Path
@@ -189,6 +190,26 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+# Units the benchmarks write as key suffixes (benchmarks/_record.py's convention).
+_UNITS = {"pct": "%", "s": "s", "ms": "ms", "us": "µs", "mm": "mm", "m": "m", "rad": "rad",
+          "mrad": "mrad", "rad_s": "rad/s", "mb": "MB", "kg": "kg", "rel": "relative"}
+_UNIT_SUFFIX = re.compile(r"_(" + "|".join(sorted(_UNITS, key=len, reverse=True)) + r")$")
+
+
+def label(key: str) -> str:
+    """A figure's key as a reader reads it: words, and its unit in brackets.
+
+    >>> label("placement_median_mm"), label("mass_within_5pct"), label("time_ms")
+    ('placement median [mm]', 'mass within 5 %', 'time [ms]')
+    """
+    words, unit = key, ""
+    match = _UNIT_SUFFIX.search(key)
+    if match and match.start() > 0:
+        words, unit = key[:match.start()], f" [{_UNITS[match.group(1)]}]"
+    words = re.sub(r"(\d+)pct\b", r"\1 %", words.replace("_", " "))
+    return words + unit
+
+
 def _flat(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
@@ -215,6 +236,58 @@ def _is_columns(v: Any) -> bool:
             and len({len(c) for c in v.values()}) == 1)
 
 
+def _numeric(value: Any) -> float | None:
+    """A plottable number: a float or int, or the first of a [median, max] pair."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, list) and value and all(isinstance(x, int | float) for x in value):
+        return float(value[0])
+    return None
+
+
+def _chart(title: str, cols: list[str], rows: list[list[Any]]) -> nodes.Node | None:
+    """Bars of each numeric column per row (the first column names the rows), as SVG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pandalab import style
+
+    names = [str(r[0]) for r in rows]
+    numeric = [i for i in range(1, len(cols))
+               if all(_numeric(r[i]) is not None for r in rows)
+               and len({_numeric(r[i]) for r in rows}) > 1]
+    if len(rows) < 2 or not numeric:
+        return None
+    numeric = numeric[:4]
+    style.use_book_style()
+    height = 0.35 * len(rows) + 0.9
+    fig, axes = style.column_figure(len(numeric), height=height)
+    for ax, i in zip(axes, numeric, strict=True):
+        values = [_numeric(r[i]) for r in rows]
+        ax.barh(range(len(rows)), values, color=style.PALETTE[0])
+        ax.set_yticks(range(len(rows)), names)
+        ax.invert_yaxis()
+        ax.set_xlabel(cols[i])
+        if min(values) > 0 and max(values) / min(values) > 100:
+            ax.set_xscale("log")
+    buffer = io.StringIO()
+    fig.savefig(buffer, format="svg")
+    plt.close(fig)
+    svg = buffer.getvalue()
+    svg = svg[svg.index("<svg"):]
+    figure = nodes.figure(classes=["pandalab-benchmark-chart"])
+    figure += nodes.raw("", svg, format="html")
+    caption = f"{title}: the table's numeric columns per row"
+    if any(isinstance(r[i], list) for r in rows for i in numeric):
+        caption += " (of a [median, max] pair, the median)"
+    figure += nodes.caption(text=caption + ".")
+    return figure
+
+
 def _benchmark_nodes(data: dict) -> list[nodes.Node]:
     name, machine = data["benchmark"], data["machine"]
     out: list[nodes.Node] = [nodes.rubric(text=name)]
@@ -235,31 +308,36 @@ def _benchmark_nodes(data: dict) -> list[nodes.Node]:
         if _is_records(value):
             records = [_flat(r) for r in value]
             cols = list(dict.fromkeys(k for r in records for k in r))
-            tables.append((key, cols, [[_fmt(r.get(c)) for c in cols] for r in records]))
+            tables.append((key, cols, [[r.get(c) for c in cols] for r in records]))
         elif _is_keyed_records(value):
             records = {k: _flat(r) for k, r in value.items()}
             cols = list(next(iter(records.values())))
             tables.append((key, ["", *cols],
-                           [[k, *(_fmt(r[c]) for c in cols)] for k, r in records.items()]))
+                           [[k, *(r[c] for c in cols)] for k, r in records.items()]))
         elif _is_columns(value):
             cols = list(value)
-            tables.append((key, cols, [[_fmt(x) for x in row]
-                                       for row in zip(*value.values(), strict=True)]))
+            tables.append((key, cols, [list(row) for row in zip(*value.values(), strict=True)]))
         elif isinstance(value, dict):
-            scalars.extend((f"{key} / {k}", v) for k, v in _flat(value).items())
+            scalars.extend((f"{label(key)} / {label(k)}", v) for k, v in _flat(value).items())
         else:
-            scalars.append((key, value))
+            scalars.append((label(key), value))
     if scalars:
         out.append(_table(["Figure", "Value"], [[k, _fmt(v)] for k, v in scalars],
                           ["pandalab-benchmark"]))
     for key, cols, rows in tables:
-        out.append(nodes.paragraph("", "", nodes.emphasis(text=key)))
+        cols = [label(c) for c in cols]
+        out.append(nodes.paragraph("", "", nodes.emphasis(text=label(key))))
+        chart = _chart(label(key), cols, rows)
+        text_rows = [[_fmt(x) for x in row] for row in rows]
         if len(cols) > 6 and len(rows) < len(cols) - 1:
             # Wide and short (e.g. one column per case and figure): one row per column.
             first, *rest = cols
-            cols, rows = ([first, *(r[0] for r in rows)],
-                          [[c, *(r[i] for r in rows)] for i, c in enumerate(rest, start=1)])
-        out.append(_table(cols, rows, ["pandalab-benchmark"]))
+            cols, text_rows = ([first, *(r[0] for r in text_rows)],
+                               [[c, *(r[i] for r in text_rows)]
+                                for i, c in enumerate(rest, start=1)])
+        out.append(_table(cols, text_rows, ["pandalab-benchmark"]))
+        if chart is not None:
+            out.append(chart)
     return out
 
 
