@@ -162,12 +162,35 @@ def test_every_citation_is_in_references_bib():
     assert not cited - keys, f"cited but not in references.bib: {sorted(cited - keys)}"
 
 
-def test_api_page_documents_only_modules_that_exist():
-    text = (BOOK / "appendix" / "api.md").read_text()
-    modules = re.findall(r"automodule::\s+([\w.]+)", text)
-    assert modules
-    missing = [m for m in modules if importlib.util.find_spec(m) is None]
-    assert not missing, f"api.md documents modules that do not exist: {missing}"
+def _api_pages() -> dict[str, str]:
+    """The API reference's pages (one per module) by the module each documents."""
+    pages = {}
+    for path in sorted((BOOK / "appendix" / "api").glob("*.md")):
+        modules = re.findall(r"automodule::\s+([\w.]+)", path.read_text())
+        assert len(modules) == 1, f"{path.name} documents {modules}: one module a page"
+        pages[modules[0]] = path.stem
+    return pages
+
+
+def test_api_reference_has_one_page_per_module_of_the_library():
+    import pkgutil
+
+    import pandalab
+
+    pages = _api_pages()
+    missing = [m for m in pages if importlib.util.find_spec(m) is None]
+    assert not missing, f"API pages document modules that do not exist: {missing}"
+    public = {m.name for m in pkgutil.walk_packages(pandalab.__path__, "pandalab.")
+              if not m.name.rsplit(".", 1)[-1].startswith("_")
+              and m.name != "pandalab.learning"          # a package: its modules have pages
+              and not m.name.startswith("pandalab.check.")}   # documented on check's page
+    assert set(pages) == public, (f"modules without an API page: {sorted(public - set(pages))}; "
+                                  f"pages without a module: {sorted(set(pages) - public)}")
+    index = (BOOK / "appendix" / "api.md").read_text()
+    entries = _toc_entries()
+    for module, stem in pages.items():
+        assert f"(api/{stem}.md)" in index, f"appendix/api.md does not link {module}"
+        assert f"appendix/api/{stem}" in entries, f"_toc.yml does not list {module}'s page"
 
 
 def test_launch_buttons_binder_colab_and_download():
@@ -193,6 +216,35 @@ def test_offline_pages_extension_is_loaded():
     path = sphinx["local_extensions"]["offline_pages"]
     assert (BOOK / path / "offline_pages.py").is_file()
     assert path in _config()["exclude_patterns"]
+
+
+def _launch_links():
+    spec = importlib.util.spec_from_file_location(
+        "launch_links", BOOK / _config()["sphinx"]["local_extensions"]["launch_links"]
+        / "launch_links.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_launch_buttons_are_left_out_while_the_repository_is_the_placeholder():
+    links = _launch_links()
+    assert links.is_placeholder("https://github.com/OWNER/pandalab")
+    assert links.is_placeholder("") and links.is_placeholder(None)
+    assert not links.is_placeholder("https://github.com/franka-course/pandalab")
+
+    class Config:
+        html_theme_options = {"repository_url": "https://github.com/OWNER/pandalab",
+                              "launch_buttons": {"binderhub_url": "https://mybinder.org",
+                                                 "colab_url": "https://colab.research.google.com",
+                                                 "thebe": False}}
+
+    links._drop_launchers_while_placeholder(None, Config)
+    assert Config.html_theme_options["launch_buttons"] == {"thebe": False}
+    Config.html_theme_options = {"repository_url": "https://github.com/a/pandalab",
+                                 "launch_buttons": {"colab_url": "https://colab.x"}}
+    links._drop_launchers_while_placeholder(None, Config)
+    assert Config.html_theme_options["launch_buttons"] == {"colab_url": "https://colab.x"}
 
 
 # ------------------------------------------------- Colab cell and provenance
@@ -241,10 +293,11 @@ def test_provenance_extension_and_appendix_page():
     assert (BOOK / path / "provenance_pages.py").is_file()
     assert sphinx["config"]["pandalab_benchmark_results"] == "../benchmarks/results"
     entries = _toc_entries()
-    assert entries.index("appendix/provenance") == entries.index("appendix/api") + 1
+    api_pages = [e for e in entries if e.startswith("appendix/api/")]
+    assert entries.index("appendix/provenance") == entries.index(api_pages[-1]) + 1
     text = (BOOK / "appendix" / "provenance.md").read_text()
     assert "```{pandalab-execution-table}" in text and "```{pandalab-benchmarks}" in text
-    assert "automodule:: pandalab.provenance" in (BOOK / "appendix" / "api.md").read_text()
+    assert "pandalab.provenance" in _api_pages()
 
 
 def test_benchmark_results_were_recorded():
@@ -256,3 +309,86 @@ def test_benchmark_results_were_recorded():
         assert set(data) >= {"date", "commit", "command", "options", "machine", "figures"}
         assert data["machine"]["cores"] >= 1 and len(data["machine"]["load_average"]) == 3
         assert data["figures"], f"{path.name} has no figures"
+
+
+# ------------------------------------------------------- pages students learn from
+CODE_LINE_LIMIT = 88   # characters; book/_static/pandalab.css fits this in the column
+EXERCISE_TAG, SOLUTION_TAG = "exercise", "solution"   # pandalab.check's tags
+
+
+def _chapters() -> list[Path]:
+    return [p for p in _notebooks() if p.parent.name != "appendix"]
+
+
+def _tags(cell: dict) -> list[str]:
+    return cell.get("metadata", {}).get("tags", [])
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_code_lines_fit_the_column(path):
+    long = [(i, line) for i, cell in enumerate(_code_cells(path))
+            for line in cell["source"].splitlines() if len(line) > CODE_LINE_LIMIT]
+    assert not long, "\n".join(f"cell {i}: {len(t)} > {CODE_LINE_LIMIT}: {t}" for i, t in long)
+
+
+@pytest.mark.parametrize("path", _chapters(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_exercises_hide_their_answers_and_one_asks_why(path):
+    from pandalab import check
+
+    assert (EXERCISE_TAG, SOLUTION_TAG) == (check.EXERCISE_TAG, check.SOLUTION_TAG)
+    cells = _code_cells(path)
+    exercises = [c for c in cells if EXERCISE_TAG in _tags(c)]
+    assert exercises, "no cell tagged 'exercise'"
+    kinds = []
+    for k, cell in enumerate(cells):
+        if EXERCISE_TAG not in _tags(cell):
+            continue
+        source = cell["source"]
+        called = re.findall(r"check\.(\w+)\(\s*answer\b", source)
+        assert re.search(r"^answer = None", source, re.M), f"no 'answer = None': {source}"
+        assert len(called) == 1 and called[0] in check.EXERCISES, (
+            f"an exercise cell must call one registered checker with its answer: {source}")
+        assert "compare(" not in source, f"the reference is in sight: {source}"
+        kinds.append(check.EXERCISES[called[0]])
+        solution = cells[k + 1] if k + 1 < len(cells) else {}
+        # hide-cell folds the output too: a checker's verdict would tell the answer.
+        assert {SOLUTION_TAG, "hide-cell"} <= set(_tags(solution)), (
+            f"the cell after an exercise must be its solution, tagged solution and "
+            f"hide-cell: {solution.get('source', '')[:80]!r}")
+        prompt = solution["metadata"].get("mystnb", {}).get("code_prompt_show", "")
+        assert prompt.startswith("Solution"), f"the solution's fold reads {prompt!r}"
+        assert f"check.{called[0]}(" in solution["source"]
+    assert "why" in kinds, "no conceptual exercise (a checker of kind 'why')"
+
+
+@pytest.mark.parametrize("path", _chapters(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_chapter_states_prerequisites_and_ends_with_a_summary(path):
+    cells = json.loads(path.read_text())["cells"]
+    first = "".join(cells[0]["source"])
+    assert "**Prerequisites**" in first, "the first cell names no prerequisites"
+    headings = [line for c in cells if c["cell_type"] == "markdown"
+                for line in "".join(c["source"]).splitlines() if line.startswith("## ")]
+    assert "## Summary" in headings, f"no '## Summary' section: {headings}"
+    assert headings.index("## Summary") < headings.index("## Exercises")
+
+
+@pytest.mark.parametrize("path", _chapters(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_figures_have_captions_and_the_book_style(path):
+    cells = _code_cells(path)
+    assert any("style.use_book_style()" in c["source"] for c in cells[:3]), (
+        "the imports cell does not call style.use_book_style()")
+    plotting = [c for c in cells if re.search(r"\b(plt\.|viz\.plot_|diagrams\.|fig, )",
+                                               c["source"])]
+    missing = [c["source"][:60] for c in plotting
+               if not c["metadata"].get("mystnb", {}).get("figure", {}).get("caption")]
+    assert not missing, f"figure cells without a caption: {missing}"
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_no_private_names_or_machine_notes(path):
+    text = "\n".join("".join(c["source"]) for c in json.loads(path.read_text())["cells"])
+    private = sorted(set(re.findall(r"\b(?:[a-z]\w*)\.(_[a-zA-Z]\w*)", text)))
+    assert not private, f"private names: {private}"
+    notes = re.findall(r"[^\n]*(?:shared cores|two cores|this machine|the issue|\bCI\b)[^\n]*",
+                       text)
+    assert not notes, f"machine or tracker wording: {notes}"

@@ -6,8 +6,9 @@ test here skips; with it nothing skips: a missing page or browser fails.
 
 On the whole site: no reference to a CDN or other external script, stylesheet,
 image or frame; every relative link, image and frame resolves (anchors too);
-every notebook page has Binder, Colab and download buttons. In Chromium, for
-each page of PAGES and each replay of REPLAYS: MathJax typeset every formula
+every notebook page has a download button, and Binder and Colab buttons only
+once repository.url names a real repository (no link to the placeholder). In
+Chromium, for each page of PAGES and each replay of REPLAYS: MathJax typeset every formula
 without a TeX error and left no raw TeX, every meshcat replay made a WebGL canvas that drew, no
 console error or uncaught exception, no request left localhost, and the links
 of the live DOM resolve. Screenshots, and a JSON of what was seen on each
@@ -213,7 +214,30 @@ def test_pages_to_check_exist(site):
     assert any('src="../replays/' in t for t in texts.values()), "no page of PAGES has a replay"
 
 
-def test_notebook_pages_have_launch_and_download_buttons(site):
+def _repository_url(site: Path) -> str:
+    """The book's ``repository.url``, from the _config.yml the site was built from."""
+    import yaml
+
+    config = site.parent.parent / "_config.yml"
+    assert config.is_file(), f"no _config.yml two folders above {site}"
+    return yaml.safe_load(config.read_text())["repository"]["url"]
+
+
+def _launch_links():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "book" / "_ext" / "launch_links.py"
+    spec = importlib.util.spec_from_file_location("launch_links", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_notebook_pages_have_launch_buttons_only_to_a_real_repository(site):
+    # Binder and Colab buttons exactly when repository.url names a real repository
+    # (book/_ext/launch_links.py); the download button always.
+    url = _repository_url(site)
+    placeholder = _launch_links().is_placeholder(url)
     notebooks = sorted((site / "_sources").rglob("*.ipynb"))
     assert notebooks, "no notebook in the built site's _sources/"
     problems = []
@@ -221,16 +245,30 @@ def test_notebook_pages_have_launch_and_download_buttons(site):
         name = source.relative_to(site / "_sources").with_suffix("").as_posix()
         page = site / f"{name}.html"
         hrefs = [a.get("href", "") for tag, a in _parse(page).tags if tag == "a"]
-        for what, pattern in (
+        for what, pattern, wanted in (
             ("Binder", rf"^https://mybinder\.org/v2/gh/[^/]+/[^/]+/[^?]+\?urlpath=lab/tree/"
-                       rf"book/{re.escape(name)}\.ipynb$"),
+                       rf"book/{re.escape(name)}\.ipynb$", not placeholder),
             ("Colab", rf"^https://colab\.research\.google\.com/github/[^/]+/[^/]+/blob/"
-                      rf"[^/]+/book/{re.escape(name)}\.ipynb$"),
-            ("download", rf"(^|/)_sources/{re.escape(name)}\.ipynb$"),
+                      rf"[^/]+/book/{re.escape(name)}\.ipynb$", not placeholder),
+            ("download", rf"(^|/)_sources/{re.escape(name)}\.ipynb$", True),
         ):
-            if not any(re.search(pattern, h) for h in hrefs):
-                problems.append(f"{name}.html: no {what} button")
+            found = any(re.search(pattern, h) for h in hrefs)
+            if found != wanted:
+                problems.append(f"{name}.html: {what} button {'missing' if wanted else 'shown'}"
+                                f" (repository.url {url})")
     assert not problems, "\n".join(problems)
+
+
+def test_no_page_links_to_the_placeholder_repository(site):
+    owner = _launch_links().PLACEHOLDER_OWNER
+    pattern = re.compile(rf"(github\.com|/gh)/{owner}/|/github/{owner}/")
+    problems = []
+    for page in _html_files(site):
+        for tag, attrs in _parse(page).tags:
+            for value in attrs.values():
+                if pattern.search(value):
+                    problems.append(f"{page.relative_to(site)}: <{tag}> {value}")
+    assert not problems, f"{len(problems)} links to the placeholder:\n" + "\n".join(problems[:20])
 
 
 def _notebook_pages(site: Path) -> list[str]:
@@ -549,6 +587,147 @@ def _save_stats(path: Path, stats: dict, problems: list[str]) -> None:
     """What the browser saw on one page, beside its screenshots."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({**stats, "problems": problems}, indent=1) + "\n")
+
+
+# What a reader sees on a page, beyond its math: returns one list per check.
+# Text in code and outputs is judged by what it is: code may hold TeX in strings
+# and pipes, but an output may not show raw TeX or a pipe table, and no output
+# may show a warning. A box "cuts" a line when its content is wider than the box.
+LAYOUT_JS = r"""
+(async () => {
+  if (window.MathJax && MathJax.startup) { await MathJax.startup.promise; }
+  const main = document.querySelector('main') || document.body;
+  const text = e => (e.innerText || e.textContent || '').trim();
+  const short = s => s.replace(/\s+/g, ' ').slice(0, 90);
+  const overflow = [];
+  const boxes = 'pre, .cell_output, mjx-container[display="true"], table';
+  const holders = '.highlight, .cell_output, .math, .pst-scrollable-table-container';
+  for (const e of main.querySelectorAll(boxes)) {
+    const box = e.closest(holders) || e.parentElement;
+    const width = Math.max(e.clientWidth, box.clientWidth);
+    if (e.scrollWidth > width + 2) {
+      const lines = text(e).split('\n');
+      const longest = lines.reduce((a, b) => (b.length > a.length ? b : a), '');
+      const tag = e.tagName.toLowerCase();
+      overflow.push(`${tag} ${e.scrollWidth}px in ${width}px: ${short(longest)}`);
+    }
+  }
+  const skip = 'pre, code, script, style, textarea, mjx-container, .cell_output, .output';
+  const rawTeX = [], pipeTables = [];
+  const walker = document.createTreeWalker(main, NodeFilter.SHOW_TEXT);
+  for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+    const inOutput = n.parentElement.closest('.cell_output, .output');
+    if (!inOutput && n.parentElement.closest(skip)) continue;
+    const t = n.textContent;
+    if (/\$[^$\s][^$]*\$|\\(hat|tilde|frac|mathrm|dot)\b/.test(t)) rawTeX.push(short(t));
+    if (/^\s*\|.*\|\s*$/m.test(t) && /\|\s*:?-{3,}/.test(t)) pipeTables.push(short(t));
+  }
+  const warnings = [...main.querySelectorAll('.cell_output .stderr, .cell_output .output.stderr')]
+    .map(e => short(text(e)))
+    .concat([...main.querySelectorAll('.cell_output')].map(text)
+      .filter(t => /\b\w*(Warning|DeprecationWarning)\b[:(]/.test(t)).map(short));
+  const figures = [];
+  for (const img of main.querySelectorAll('.cell_output img, figure img')) {
+    if (!img.complete) await new Promise(r => { img.onload = img.onerror = r; });
+    const svg = /\.svg(\?|$)/i.test(img.src) || img.src.startsWith('data:image/svg');
+    const sharp = img.naturalWidth >= 2 * img.clientWidth - 1;
+    const figure = img.closest('figure');
+    const caption = figure && figure.querySelector('figcaption');
+    const name = img.src.split('/').pop().slice(0, 40);
+    if (!svg && !sharp) {
+      figures.push(`${name}: ${img.naturalWidth}px image shown ${img.clientWidth}px wide`
+                   + ' (neither SVG nor 2x)');
+    }
+    if (!caption || !text(caption)) figures.push(`${name}: no caption`);
+  }
+  for (const svg of main.querySelectorAll('figure > svg, figure .pandalab-diagram svg')) {
+    const caption = svg.closest('figure').querySelector('figcaption');
+    if (!caption || !text(caption)) figures.push('an inline SVG figure without a caption');
+  }
+  const exercises = [];
+  for (const cell of main.querySelectorAll('.tag_exercise')) {
+    const source = text(cell.querySelector('.cell_input') || cell);
+    const what = [[!/answer\s*=\s*None/.test(source), 'has no answer = None'],
+                  [/compare\(/.test(source), 'holds its reference answer'],
+                  [!/check\.\w+\(\s*answer\b/.test(source), 'calls no checker with answer']];
+    for (const [bad, why] of what) if (bad) exercises.push(`${why}: ${short(source)}`);
+  }
+  const readingTime = !!main.querySelector('.pandalab-reading-time');
+  return {overflow, rawTeX, pipeTables, warnings, figures, exercises, readingTime};
+})()
+"""
+
+
+def _full_page_screenshot(tab: Tab, path: Path, max_height: int = 30000) -> None:
+    # A viewport as tall as the page (capturing beyond a short one garbles inline SVG).
+    width, height = VIEWPORT
+    full = min(int(tab.js("document.documentElement.scrollHeight")), max_height)
+    tab.call("Emulation.setDeviceMetricsOverride", width=width, height=full,
+             deviceScaleFactor=1, mobile=False)
+    try:
+        time.sleep(0.5)
+        png = tab.call("Page.captureScreenshot", format="png")
+    finally:
+        tab.call("Emulation.setDeviceMetricsOverride", width=width, height=height,
+                 deviceScaleFactor=1, mobile=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(base64.b64decode(png["data"]))
+
+
+def _chapter_pages(site: Path) -> list[str]:
+    """Every page of the book's table of contents, as built (reference pages excluded)."""
+    import yaml
+
+    toc = yaml.safe_load((site.parent.parent / "_toc.yml").read_text())
+    files = [toc["root"]]
+
+    def walk(items):
+        for item in items or []:
+            if "file" in item:
+                files.append(item["file"])
+            walk(item.get("sections"))
+            walk(item.get("chapters"))
+
+    for part in toc.get("parts", []):
+        walk(part.get("chapters"))
+    return [f"{f}.html" for f in files
+            if not f.startswith(("appendix/api", "appendix/bibliography", "appendix/provenance"))]
+
+
+def layout_problems(layout: dict, page: str) -> list[str]:
+    """The problems LAYOUT_JS found on one page, one line each."""
+    problems = [f"{page}: {what}: {item}"
+                for what, key in (("cut off", "overflow"), ("raw TeX", "rawTeX"),
+                                  ("a pipe table as text", "pipeTables"),
+                                  ("a warning in an output", "warnings"),
+                                  ("figure", "figures"), ("exercise", "exercises"))
+                for item in layout[key]]
+    if not layout["readingTime"]:
+        problems.append(f"{page}: no reading time under the title")
+    return problems
+
+
+def test_every_page_reads_cleanly(site, base_url, tab):
+    # The standard every page keeps (issue 15, item 8): no code, output, formula
+    # or table wider than its box; no raw TeX or pipe-table text; no warning in
+    # an output; every figure an SVG or a 2x image, with a caption; no exercise
+    # cell that shows its reference answer; a reading time on every chapter.
+    # PANDALAB_LAYOUT_PAGES="a.html b.html" checks only those, with a screenshot of
+    # each whole page (for an author reading a few pages as the reader sees them).
+    chosen = os.environ.get("PANDALAB_LAYOUT_PAGES", "").split()
+    pages = chosen or _chapter_pages(site)
+    assert chosen or len(pages) > 20, f"only {len(pages)} pages in the table of contents"
+    problems, seen = [], {}
+    for page in pages:
+        tab.events.clear()   # so that open() waits for this page's load event
+        tab.open(base_url + page)
+        layout = tab.js(LAYOUT_JS)
+        seen[page] = layout
+        problems += layout_problems(layout, page)
+        if chosen:
+            _full_page_screenshot(tab, site / "_screenshots" / f"{_slug(page)}--full.png")
+    _save_stats(site / "_screenshots" / "layout.json", {"pages": seen}, problems)
+    assert not problems, f"{len(problems)} problems:\n" + "\n".join(problems)
 
 
 @pytest.mark.parametrize("page", PAGES)
