@@ -717,9 +717,8 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
 
     Notes
     -----
-    A random reachable pose takes a median of 13 iterations, about 1 ms on the
-    course's 2-core machine (``benchmarks/bench_ik.py``); an unreachable one costs all
-    51 descents, 50-100 ms.
+    A random reachable pose takes a median of 13 iterations; an unreachable one
+    costs all 51 descents (``benchmarks/bench_ik.py`` times both).
 
     Examples
     --------

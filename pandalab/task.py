@@ -621,9 +621,8 @@ def _lift(height: float) -> np.ndarray:
 def _one_torch_thread(model: str) -> Iterator[None]:
     """Run the learned model's networks on one torch thread, then restore the setting.
 
-    They are tiny: a pool of two threads only adds its overhead, and contends with
-    the simulator for the cores (a pick and place on this 2-core machine: 11.6 s
-    of wall time and 15 s of CPU with two threads, 9.6 s and 9.7 s with one).
+    They are tiny: a pool of threads only adds its overhead, and contends with the
+    simulator for the cores (``benchmarks/bench_task.py`` measures the difference).
     """
     if model != "learned":
         yield

@@ -50,8 +50,8 @@ breakaway experiment :func:`estimate_static_friction`.
 **Cost** (``benchmarks/bench_experiments.py``). A rest takes about 330 control steps
 (the slowest closed-loop mode decays at about 20/s) at about 80 us each: 25 ms per
 gravity sample, 85 ms with two-sided compensation, 45-60 ms per mass configuration
-(90-135 ms with Coulomb compensation). On this 2-vCPU machine two processes ran
-only 1.15x faster than one, so the experiments run in one.
+(90-135 ms with Coulomb compensation). The experiments run in one process: a
+second one gained little in that benchmark.
 
 **Beyond a real Panda.** The probes accelerate light configurations by up to a few
 hundred rad/s^2 and a few rad/s within the window, past libfranka's limits (7.5-20

@@ -90,8 +90,8 @@ fixed training time bought nothing that matters (0.40 % against 0.48 % gravity
 error at 55 s, for the MLP potential); float64 keeps the derivatives behind :math:`\hat C` exact to
 1e-12 and hands numpy its own precision.
 
-These networks are small: one torch thread trains them as fast as two on an idle
-2-core machine, and several times faster when anything else is running, so call
+These networks are small: more torch threads add overhead without speed, and
+contend with anything else running, so call
 ``torch.set_num_threads(1)`` before training (the library leaves that global alone,
 except for the duration of a :func:`pandalab.task.pick_and_place`, which restores it).
 With the defaults, 2000 gravity samples train in about 21 s on one core; 450
