@@ -1,6 +1,7 @@
 # pandalab: build the book, run the tests, open the notebooks.
 #
-#   make book    execute the notebooks that changed (jupyter-cache) and write book/_build/html
+#   make book    execute the notebooks that changed, in parallel (jupyter-cache), and
+#                write book/_build/html
 #   make test    lint, unit tests + doctests, the numerical tests again under a second
 #                OpenBLAS kernel, every notebook via nbmake, a warnings-as-errors build of
 #                the book from those executed notebooks, that book in headless Chromium,
@@ -29,11 +30,14 @@ STAMP := $(VENV)/.installed
 PORT ?= 8000
 # pip warns once per package about find-links/index folders that lack it: noise.
 PIP_NOISE := ^WARNING: Location 'file://.*' is ignored
-JOBS ?= 2
+# Parallel workers of the tests and of the book's notebooks: the machine's cores.
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
-# book/_config.yml says `execute_notebooks: cache`; `make book EXECUTE=force`
-# re-executes every notebook (e.g. after a change in pandalab/ that the cache,
-# which is keyed on the notebooks' code cells only, cannot see).
+# book/_config.yml says `execute_notebooks: cache`; `make book` first executes the
+# notebooks the cache lacks, JOBS at a time (book/_tools/execute_parallel.py), so
+# that the build only renders. `make book EXECUTE=force` re-executes every notebook
+# (e.g. after a change in pandalab/ that the cache, which is keyed on the
+# notebooks' code cells only, cannot see); EXECUTE=off builds without executing.
 EXECUTE ?= cache
 
 BOOK := book
@@ -55,7 +59,7 @@ NOTEBOOKS = $(shell find $(BOOK) -name '*.ipynb' -not -path '$(BUILD)/*' -not -p
 .PHONY: help venv .venv book test lint unit portability notebooks book-test browser-test wheel-test lab serve lock clean distclean
 
 help:
-	@sed -n '3,14p' Makefile | sed 's/^# \{0,1\}//'
+	@sed -n '3,16p' Makefile | sed 's/^# \{0,1\}//'
 
 # ---------------------------------------------------------------- environment
 venv .venv: $(STAMP)
@@ -93,7 +97,9 @@ $(MATHJAX): $(MATHJAX_TGZ)
 # ------------------------------------------------------------------------ book
 book: $(STAMP) $(MATHJAX)
 	@mkdir -p $(BOOK)/_extra/replays
-ifeq ($(EXECUTE),cache)
+ifneq ($(filter cache force,$(EXECUTE)),)
+	$(BIN)/python $(BOOK)/_tools/execute_parallel.py $(BUILD)/.jupyter_cache $(NOTEBOOKS) \
+	  --jobs $(JOBS) $(if $(filter force,$(EXECUTE)),--force)
 	$(BIN)/jupyter-book build $(BOOK)
 else
 	@mkdir -p $(BUILD)

@@ -24,6 +24,7 @@ dependencies:
       - sympy==1.14.0
       - torch==2.13.0
       - pybullet==3.2.7
+      - pin==4.1.0
       - filterpy==2.0.0
       - matplotlib==3.11.2
       - meshcat==0.3.2

@@ -18,9 +18,9 @@ segment, reversed) and carries it back over the wall to the start above
     relative to V(0), at dt = 1 ms and 0.5 ms. In continuous time dV/dt = -s'K_D s;
     the law holds its torque over a step, which adds O(dt^2) per step.
 (d) Cost of one controller step (median over many timed calls, in the thread's CPU
-    time and in wall-clock time) beside the raw PyBullet calls an adaptive step
-    makes (9 inverse-dynamics queries). On two shared cores the wall clock also
-    counts the time spent waiting for a core.
+    time and in wall-clock time) beside the model's share done bare: the six
+    Pinocchio inverse-dynamics calls an adaptive step makes, without input checks.
+    On two shared cores the wall clock also counts the time spent waiting for a core.
 
 Gains: the adaptive law runs with the inertia-scaled damping K_D(q) = 30/s * M-hat(q)
 (the class default since 93fbc75; passed explicitly here, as is gamma, so the
@@ -44,11 +44,11 @@ import os
 import time
 
 import numpy as np
-import pybullet as p
+import pinocchio as pin
 import torch
 from _record import add_record_option, record
 
-from pandalab import control, kinematics, planning, robot, trajectory
+from pandalab import control, kinematics, planning, rigid_body, robot, trajectory
 from pandalab.dynamics import PandaModel
 from pandalab.errors import CheckpointError
 from pandalab.estimation import JointFilter
@@ -213,21 +213,21 @@ def step_costs(traj, model, number: int, repeat: int,
     kinematic = adaptive(model)
     kinematic._terms = kinematic._model_and_kinematic_terms   # numpy Y_m instead of C++
     learned, learned_name = learned_model(learned_dir)
-    body, c = model._body, model._client   # the same client: a like-for-like peer
-    q9 = [*q[0].tolist(), 0.04, 0.04]
-    v9 = [*dq[0].tolist(), 0.0, 0.0]
+    arm = rigid_body.arm_model()
+    peer_models = [(m, m.createData()) for m in (
+        arm, rigid_body.without_gravity(arm), rigid_body.point_mass_only(arm),
+        rigid_body.without_gravity(rigid_body.point_mass_only(arm)))]
+    zero = np.zeros(7)
 
-    def raw_calls():   # what the adaptive step asks of PyBullet: 6 ID queries, 1 mass matrix
-        for _ in range(6):
-            p.calculateInverseDynamics(body, q9, v9, v9, physicsClientId=c)
-        p.calculateMassMatrix(body, q9, physicsClientId=c)
-
+    def raw_calls():   # what the adaptive step asks of Pinocchio: 6 bare RNEA calls
+        for m, d in peer_models[:2] * 2 + peer_models[2:]:
+            pin.rnea(m, d, q[0], dq[0], zero)
     rows = [
         ("AdaptiveController, PandaModel (C++ regressor)", stepper(adaptive(model))),
         ("AdaptiveController, point_mass_regressor (numpy J, dJ)", stepper(kinematic)),
         ("ComputedTorque, PandaModel", stepper(control.ComputedTorque(model))),
         (f"AdaptiveController, LearnedModel: {learned_name}", stepper(adaptive(learned))),
-        ("peer: 6 x calculateInverseDynamics + calculateMassMatrix (raw)", raw_calls),
+        ("peer: 6 bare Pinocchio RNEA calls (the model's share)", raw_calls),
     ]
     for _, fn in rows:   # warm up: the regressor's second model loads on its first call
         fn()

@@ -1,8 +1,10 @@
-"""Speed of PandaSim stepping and of PandaModel queries, beside raw PyBullet.
+"""Speed of PandaSim stepping and of PandaModel queries, beside bare Pinocchio and PyBullet.
 
-The peer is the same work done with bare PyBullet calls on the stock
-``pybullet_data`` Panda (no input checks, no friction motors, default solver
-settings), measured in the same run: compare the ratios, machines here are noisy.
+The peers do the same work in the same run (compare the ratios, machines here
+are noisy): stepping, bare PyBullet calls on the stock ``pybullet_data`` Panda
+(no input checks, no friction motors, default solver settings); the model's
+queries, bare Pinocchio calls on the same model (no input checks) and PyBullet's
+own queries.
 
     python benchmarks/bench_foundation.py [--steps 5000] [--json out.json]
 """
@@ -15,11 +17,12 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import pinocchio as pin
 import pybullet as p
 import pybullet_data
 from _record import add_record_option, record
 
-from pandalab import kinematics, robot
+from pandalab import kinematics, rigid_body, robot
 from pandalab.dynamics import PandaModel
 from pandalab.sim import GRASP_LINK, PandaSim
 
@@ -78,30 +81,27 @@ def raw_steps_per_second(steps: int) -> float:
         p.disconnect(physicsClientId=c)
 
 
-def query_costs(repeat: int) -> list[tuple[str, float, float | None]]:
-    """(query, pandalab us, raw PyBullet us or None)."""
+def query_costs(repeat: int) -> list[tuple[str, float, float, float | None]]:
+    """(query, pandalab us, bare Pinocchio us, raw PyBullet us or None).
+
+    Pinocchio's column is the same answer from bare calls on the same model (no
+    input checks): the array pandalab returns, e.g. the 4x4 pose for ``fk``.
+    """
     rng = np.random.default_rng(0)
     lim = robot.joint_limits()
     q = rng.uniform(lim.q_min + 0.1, lim.q_max - 0.1)
     dq = rng.uniform(-1, 1, 7)
     q9, dq9, zero9 = [*q.tolist(), 0.04, 0.04], [*dq.tolist(), 0, 0], [0.0] * 9
-    with PandaModel() as model:
-        body, c = model._body, model._client  # the same client, for a like-for-like peer
-        rows = [
-            ("mass_matrix", per_call_us(lambda: model.mass_matrix(q), repeat),
-             per_call_us(lambda: p.calculateMassMatrix(body, q9, physicsClientId=c), repeat)),
-            ("gravity", per_call_us(lambda: model.gravity(q), repeat),
-             per_call_us(lambda: p.calculateInverseDynamics(body, q9, zero9, zero9,
-                                                            physicsClientId=c), repeat)),
-            ("inverse_dynamics", per_call_us(lambda: model.inverse_dynamics(q, dq, dq), repeat),
-             per_call_us(lambda: p.calculateInverseDynamics(body, q9, dq9, dq9,
-                                                            physicsClientId=c), repeat)),
-            ("coriolis_vector", per_call_us(lambda: model.coriolis_vector(q, dq), repeat), None),
-            ("coriolis (7x7 matrix)", per_call_us(lambda: model.coriolis(q, dq), repeat // 10),
-             None),
-            ("forward_dynamics", per_call_us(lambda: model.forward_dynamics(q, dq, dq), repeat),
-             None),
-        ]
+    m = rigid_body.arm_model()
+    d = m.createData()
+    free = rigid_body.without_gravity(m)
+    free_d, zero = free.createData(), np.zeros(7)
+    grasp = rigid_body.frame_id(m, "grasp")
+    world = pin.LOCAL_WORLD_ALIGNED
+
+    def pin_fk():
+        pin.forwardKinematics(m, d, q)
+        return pin.updateFramePlacement(m, d, grasp).homogeneous
 
     def raw_link_state():
         for j, qj in enumerate(q):
@@ -111,17 +111,35 @@ def query_costs(repeat: int) -> list[tuple[str, float, float | None]]:
 
     c = p.connect(p.DIRECT)
     try:
-        body = p.loadURDF(str(robot.urdf_path()), useFixedBase=True, physicsClientId=c)
-        rows += [
-            ("kinematics.fk", per_call_us(lambda: kinematics.fk(q), repeat),
-             per_call_us(raw_link_state, repeat)),
-            ("kinematics.jacobian", per_call_us(lambda: kinematics.jacobian(q), repeat),
-             per_call_us(lambda: p.calculateJacobian(body, GRASP_LINK, [0, 0, 0], q9, zero9,
-                                                     zero9, physicsClientId=c), repeat)),
-        ]
+        body = p.loadURDF(str(robot.urdf_path()), useFixedBase=True,
+                          flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        with PandaModel() as model:
+            calls = [
+                ("mass_matrix", lambda: model.mass_matrix(q), lambda: pin.crba(m, d, q),
+                 lambda: p.calculateMassMatrix(body, q9, physicsClientId=c)),
+                ("gravity", lambda: model.gravity(q),
+                 lambda: pin.computeGeneralizedGravity(m, d, q),
+                 lambda: p.calculateInverseDynamics(body, q9, zero9, zero9, physicsClientId=c)),
+                ("inverse_dynamics", lambda: model.inverse_dynamics(q, dq, dq),
+                 lambda: pin.rnea(m, d, q, dq, dq),
+                 lambda: p.calculateInverseDynamics(body, q9, dq9, dq9, physicsClientId=c)),
+                ("coriolis_vector", lambda: model.coriolis_vector(q, dq),
+                 lambda: pin.rnea(free, free_d, q, dq, zero), None),
+                ("coriolis (7x7 matrix)", lambda: model.coriolis(q, dq),
+                 lambda: pin.computeCoriolisMatrix(m, d, q, dq), None),
+                ("forward_dynamics", lambda: model.forward_dynamics(q, dq, dq),
+                 lambda: pin.aba(m, d, q, dq, dq), None),
+                ("kinematics.fk", lambda: kinematics.fk(q), pin_fk, raw_link_state),
+                ("kinematics.jacobian", lambda: kinematics.jacobian(q),
+                 lambda: pin.computeFrameJacobian(m, d, q, grasp, world),
+                 lambda: p.calculateJacobian(body, GRASP_LINK, [0, 0, 0], q9, zero9, zero9,
+                                             physicsClientId=c)),
+            ]
+            return [(name, per_call_us(ours, repeat), per_call_us(peer, repeat),
+                     per_call_us(raw, repeat) if raw else None)
+                    for name, ours, peer, raw in calls]
     finally:
         p.disconnect(physicsClientId=c)
-    return rows
 
 
 def main() -> None:
@@ -145,21 +163,23 @@ def main() -> None:
         print(f"  {name:32s} {rate:9.0f} {rate / 1000:12.1f} {rate / raw:15.2f}")
 
     rows = query_costs(args.repeat)
-    print("\nCost per query [us] (median of 5 batches)")
-    print(f"  {'query':24s} {'pandalab':>9s} {'raw PyBullet':>13s} {'ratio':>7s}")
-    for name, ours, peer in rows:
-        peer_s = f"{peer:13.1f}" if peer else f"{'-':>13s}"
-        ratio = f"{ours / peer:7.2f}" if peer else f"{'-':>7s}"
-        print(f"  {name:24s} {ours:9.1f} {peer_s} {ratio}")
+    print("\nCost per query [us] (median of 5 batches); target: pandalab within 3x Pinocchio")
+    print(f"  {'query':24s} {'pandalab':>9s} {'Pinocchio':>10s} {'ratio':>6s} "
+          f"{'raw PyBullet':>13s}")
+    for name, ours, peer, raw in rows:
+        raw_s = f"{raw:13.1f}" if raw else f"{'-':>13s}"
+        print(f"  {name:24s} {ours:9.2f} {peer:10.2f} {ours / peer:6.2f} {raw_s}")
 
     figures = {"raw_steps_per_s": raw, "sim_steps_per_s": sims,
-               "query_us": {n: {"pandalab": o, "pybullet": r} for n, o, r in rows}}
+               "query_us": {n: {"pandalab": o, "pinocchio": pe, "pybullet": r}
+                            for n, o, pe, r in rows}}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(figures, f, indent=2)
     if args.record:
         record("bench_foundation", figures, options=vars(args),
-               peers={"raw PyBullet": f"pybullet {p.getAPIVersion()}, stock pybullet_data Panda"})
+               peers={"raw PyBullet": f"pybullet {p.getAPIVersion()}, stock pybullet_data Panda",
+                      "Pinocchio": f"pin {pin.__version__}, bare calls on the same model"})
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ parts:
       - file: appendix/api
         sections:
           - file: appendix/api/robot
+          - file: appendix/api/rigid-body
           - file: appendix/api/kinematics
           - file: appendix/api/dynamics
           - file: appendix/api/friction

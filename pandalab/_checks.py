@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
+
+_FLOAT64 = np.dtype(np.float64)   # `dtype is _FLOAT64`: a third of the cost of ==
 
 
 def as_vector(x, name: str, n: int) -> np.ndarray:
@@ -13,10 +16,11 @@ def as_vector(x, name: str, n: int) -> np.ndarray:
     A valid float64 array is returned as it is, not copied: callers must not write to it.
     """
     # Fast path: control loops call this thousands of times per simulated second.
-    # x @ x is finite only if every entry is (a huge finite x overflows to inf and
-    # takes the slow path, which then accepts it): half the cost of isfinite().all().
-    if (isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64
-            and math.isfinite(x @ x)):
+    # The sum is finite only if every entry is (a huge finite x may overflow it and
+    # take the slow path, which then accepts it); summed as a Python list, a fifth
+    # of the cost of a numpy reduction over a few numbers.
+    if (type(x) is np.ndarray and x.shape == (n,) and x.dtype is _FLOAT64
+            and math.isfinite(sum(x.tolist()))):
         return x
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n,):
@@ -36,10 +40,13 @@ torque [N m] by the model queries: far beyond any motion of the arm (its limits 
 def as_bounded_vector(x, name: str, n: int, bound: float = RATE_BOUND,
                       unit: str = "") -> np.ndarray:
     """:func:`as_vector` with every ``|x[i]| <= bound``, or ValueError naming the entry."""
-    # Fast path as in as_vector: x @ x <= bound^2 implies finite and inside the bound.
-    if (isinstance(x, np.ndarray) and x.shape == (n,) and x.dtype == np.float64
-            and x @ x <= bound * bound):
-        return x
+    # Fast path for control loops, on a Python list (a numpy reduction of 7 numbers
+    # costs more in dispatch than in arithmetic): the sum is finite only if every
+    # entry is (or it overflows, and the slow path decides); then min and max are exact.
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype is _FLOAT64:
+        values = x.tolist()
+        if math.isfinite(sum(values)) and -bound <= min(values) and max(values) <= bound:
+            return x
     arr = as_vector(x, name, n)
     limit = np.full(n, float(bound))
     return check_within(arr, -limit, limit, name, unit)
@@ -72,6 +79,41 @@ def as_joint_vector(x, name: str, lower: np.ndarray, upper: np.ndarray, unit: st
                     tol: float = 0.0) -> np.ndarray:
     """:func:`as_vector` then :func:`check_within`: a finite (n,) vector inside the bounds."""
     return check_within(as_vector(x, name, len(lower)), lower, upper, name, unit, tol)
+
+
+class Bounds:
+    """Elementwise bounds checked at every call of a loop: :func:`as_joint_vector` with a
+    fast path.
+
+    A float64 array of the right shape is compared with the bounds as Python lists,
+    seven comparisons each way for the arm; NaN and inf fail them (every comparison
+    with NaN is false), so they and anything else take :func:`as_joint_vector`'s
+    path, which names the entry.
+
+    Parameters
+    ----------
+    lower, upper : ndarray, shape (n,)
+        The bounds, in ``unit``.
+    unit : str
+        Unit shown in the error message.
+    tol : float
+        How far outside the bounds a value may be.
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, unit: str, tol: float = 0.0):
+        self.lower, self.upper, self.unit, self.tol = lower, upper, unit, tol
+        self._n = len(lower)
+        self._low = (lower - tol).tolist()
+        self._high = (upper + tol).tolist()
+
+    def __call__(self, x, name: str) -> np.ndarray:
+        """``x`` as a finite float64 array within the bounds (not copied), or ValueError."""
+        if type(x) is np.ndarray and x.shape == (self._n,) and x.dtype is _FLOAT64:
+            values = x.tolist()
+            if (all(map(operator.le, self._low, values))
+                    and all(map(operator.le, values, self._high))):
+                return x
+        return as_joint_vector(x, name, self.lower, self.upper, self.unit, self.tol)
 
 
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:

@@ -1,42 +1,37 @@
 r"""The robot's own model of itself: :math:`M(q)\ddot q + C(q, \dot q)\dot q + G(q) = \tau`.
 
-:class:`PandaModel` answers dynamics queries from the same URDF as the
-simulator, in a PyBullet physics client of its own. It has to be its own client:
-Bullet caches the model behind ``calculateInverseDynamics`` and
-``calculateMassMatrix`` at the first query, so a mass changed later in the
-simulator's client is seen by the simulation but not by these queries (bullet3
-issue 4809).
+:class:`PandaModel` answers dynamics queries with Pinocchio's rigid-body
+algorithms (:mod:`pandalab.rigid_body`) on the same URDF as the simulator:
+recursive Newton-Euler for the inverse dynamics, the composite rigid-body
+algorithm for :math:`M`, the articulated-body algorithm for the forward
+dynamics. ``tests/test_rigid_body.py`` checks every query against PyBullet's own
+``calculateInverseDynamics`` and ``calculateMassMatrix``.
 
 The fingers are part of the model as they are of the simulator: both treat them
 as locked to the hand (finger velocity and acceleration zero), so the 7x7
 quantities here are those of the arm with the hand and fingers rigidly attached.
 
-The Coriolis matrix is built from the Christoffel symbols of the first kind,
+The Coriolis matrix is the one built from the Christoffel symbols of the first kind,
 
 .. math:: C_{ij} = \sum_k \Gamma_{ijk} \dot q_k, \qquad
           \Gamma_{ijk} = \tfrac12 \left( \frac{\partial M_{ij}}{\partial q_k}
           + \frac{\partial M_{ik}}{\partial q_j} - \frac{\partial M_{jk}}{\partial q_i} \right),
 
-the choice for which :math:`\dot M - 2C` is skew-symmetric. The symbols are read
-off exact inverse-dynamics queries instead of differentiating :math:`M`
-numerically: the velocity term :math:`c(q, \dot q) = \mathrm{ID}(q, \dot q, 0) - G(q)
-= \sum_{jk} \Gamma_{ijk} \dot q_j \dot q_k` is a quadratic form in :math:`\dot q`
-with the symbols (symmetric in :math:`j, k`) as its coefficients, so
-
-.. math:: \Gamma_{\cdot jj} = c(q, e_j), \qquad
-          \Gamma_{\cdot jk} = \tfrac12 \left( c(q, e_j + e_k) - c(q, e_j) - c(q, e_k) \right).
+the choice for which :math:`\dot M - 2C` is skew-symmetric. Pinocchio computes
+it directly (``computeCoriolisMatrix``); that it is the Christoffel choice
+follows from two facts the tests check: :math:`C(q, \dot q)\dot q` is the velocity
+term of the inverse dynamics, and the symbols :math:`\Gamma_{ijk} = C(q, e_k)_{ij}`
+are symmetric in :math:`j, k` (the velocity term, a quadratic form in
+:math:`\dot q`, has exactly one set of symmetric coefficients).
 """
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
-import pybullet as p
+import pinocchio as pin
 
-from pandalab import robot
-from pandalab._checks import RATE_BOUND, as_bounded_vector, as_joint_vector, as_positive
-from pandalab._lifetime import OwnsClient
+from pandalab import rigid_body, robot
+from pandalab._checks import RATE_BOUND, Bounds, as_bounded_vector, as_positive
 from pandalab.errors import SimulationClosedError
 
 N = robot.N_JOINTS
@@ -46,13 +41,16 @@ Q_TOLERANCE = 0.05
 estimated states overshoot the limits by noise and by Bullet's soft limit
 constraints; the model's geometry stays valid there."""
 
+_JOINT_ANGLES = Bounds(robot.joint_limits().q_min, robot.joint_limits().q_max, "rad",
+                       tol=Q_TOLERANCE)
+
 
 def _rate(x, name: str) -> np.ndarray:
     """A velocity, acceleration or torque (7,), each entry within +-RATE_BOUND."""
     return as_bounded_vector(x, name, N, RATE_BOUND)
 
 
-class PandaModel(OwnsClient):
+class PandaModel:
     r"""Rigid-body dynamics of the Panda with its identified inertials.
 
     Parameters
@@ -67,6 +65,8 @@ class PandaModel(OwnsClient):
     Queries accept ``q`` within the joint limits (give or take :data:`Q_TOLERANCE`)
     and velocities, accelerations and torques of magnitude up to
     :data:`pandalab._checks.RATE_BOUND`; anything else raises ValueError.
+    :meth:`close` (or leaving a ``with`` block) ends the model's use: later queries
+    raise :class:`~pandalab.errors.SimulationClosedError`.
 
     Examples
     --------
@@ -83,39 +83,36 @@ class PandaModel(OwnsClient):
         self.finger_opening = as_positive(finger_opening, "finger_opening",
                                           robot.FINGER_OPENING_MAX, allow_zero=True)
         self.limits = robot.joint_limits()
-        self._client = p.connect(p.DIRECT)
-        c = self._client
-        p.setGravity(*robot.GRAVITY, physicsClientId=c)
-        self._body = self._load(self.payload_mass)
-        self._unit_body: int | None = None     # one more kilogram, for payload_regressor
+        arm = rigid_body.arm_model(self.finger_opening)
+        model = rigid_body.with_point_mass(arm, self.payload_mass)
+        unit = rigid_body.point_mass_only(arm)
+        # Each model with its own workspace: the arm with its payload, the same in
+        # zero gravity (velocity terms), and one kilogram alone (payload terms).
+        self._models = {name: (m, m.createData()) for name, m in (
+            ("arm", model), ("free", rigid_body.without_gravity(model)), ("unit", unit),
+            ("unit_free", rigid_body.without_gravity(unit)))}
+        self._arm, self._arm_data = self._models["arm"]
+        self._open = True
 
-    def _load(self, payload_mass: float) -> int:
-        body = p.loadURDF(str(robot.urdf_path()), useFixedBase=True,
-                          flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._client)
-        if payload_mass > 0:
-            # Before the first query: Bullet caches the model there (see module doc).
-            p.changeDynamics(body, 11, mass=payload_mass,
-                             localInertiaDiagonal=[0.0, 0.0, 0.0], physicsClientId=self._client)
-        return body
+    def close(self) -> None:
+        """End the model's use (closing twice is harmless)."""
+        self._open = False
+
+    def __enter__(self) -> PandaModel:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # -- boundary -----------------------------------------------------------
     def _q(self, q) -> np.ndarray:
-        if self._client is None:
+        if not self._open:
             raise SimulationClosedError("this PandaModel is closed; create a new one")
-        return as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad",
-                               tol=Q_TOLERANCE)
+        return _JOINT_ANGLES(q, "q")
 
-    def _full(self, x: np.ndarray, finger: float = 0.0) -> list[float]:
-        """A 9-joint list for PyBullet (lists only: numpy arrays can segfault it)."""
-        return [*x.tolist(), finger, finger]
-
-    def _id(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
-            body: int | None = None) -> np.ndarray:
-        body = self._body if body is None else body
-        tau = p.calculateInverseDynamics(body, self._full(q, self.finger_opening),
-                                         self._full(dq), self._full(ddq),
-                                         physicsClientId=self._client)
-        return np.array(tau[:N])
+    def _rnea(self, which: str, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+        model, data = self._models[which]
+        return pin.rnea(model, data, q, dq, ddq)
 
     # -- queries ------------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -133,38 +130,27 @@ class PandaModel(OwnsClient):
         ndarray, shape (7, 7)
             [kg m^2].
         """
-        q = self._q(q)
-        M = p.calculateMassMatrix(self._body, self._full(q, self.finger_opening),
-                                  physicsClientId=self._client)
-        return np.array(M)[:N, :N]
+        return pin.crba(self._arm, self._arm_data, self._q(q))
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """Gravity torque :math:`G(q)` [N m], shape (7,)."""
-        q = self._q(q)
-        return self._id(q, np.zeros(N), np.zeros(N))
+        return pin.computeGeneralizedGravity(self._arm, self._arm_data, self._q(q))
 
     def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Velocity torque :math:`c = C(q, \dot q)\dot q` [N m], shape (7,): one query."""
         q, dq = self._q(q), _rate(dq, "dq")
-        return self._id(q, dq, np.zeros(N)) - self._id(q, np.zeros(N), np.zeros(N))
+        return self._rnea("free", q, dq, np.zeros(N))
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
         r"""Christoffel symbols of the first kind :math:`\Gamma_{ijk}(q)`, shape (7, 7, 7).
 
-        Symmetric in the last two indices; ``C = christoffel(q) @ dq``.
+        Symmetric in the last two indices; ``C = christoffel(q) @ dq``. Column
+        :math:`k` of the symbols is :math:`C(q, e_k)`, since :math:`C` is linear in
+        :math:`\dot q`.
         """
         q = self._q(q)
-        zero = np.zeros(N)
-        g = self._id(q, zero, zero)
-        eye = np.eye(N)
-        c_single = [self._id(q, eye[j], zero) - g for j in range(N)]
-        gamma = np.empty((N, N, N))
-        for j in range(N):
-            gamma[:, j, j] = c_single[j]
-        for j, k in itertools.combinations(range(N), 2):
-            c_pair = self._id(q, eye[j] + eye[k], zero) - g
-            gamma[:, j, k] = gamma[:, k, j] = (c_pair - c_single[j] - c_single[k]) / 2
-        return gamma
+        return np.stack([pin.computeCoriolisMatrix(self._arm, self._arm_data, q, e)
+                         for e in np.eye(N)], axis=-1)
 
     def coriolis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Coriolis and centrifugal matrix :math:`C(q, \dot q)`, shape (7, 7) [N m s].
@@ -172,17 +158,20 @@ class PandaModel(OwnsClient):
         The Christoffel choice: :math:`\dot M - 2C` is skew-symmetric and
         :math:`C \dot q` equals the velocity terms of the inverse dynamics.
         """
-        dq = _rate(dq, "dq")
-        return self.christoffel(q) @ dq
+        q, dq = self._q(q), _rate(dq, "dq")
+        return pin.computeCoriolisMatrix(self._arm, self._arm_data, q, dq)
+
+    def _checked_reference(self, q, dq, dq_r, ddq_r):
+        return self._q(q), _rate(dq, "dq"), _rate(dq_r, "dq_r"), _rate(ddq_r, "ddq_r")
 
     def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                          ddq_r: np.ndarray) -> np.ndarray:
         r"""The model term of the adaptive law, :math:`M\ddot q_r + C(q, \dot q)\dot q_r + G`.
 
-        Three inverse-dynamics queries instead of the 7x7 :math:`C` (28): the
+        Three inverse-dynamics evaluations instead of the 7x7 :math:`C`: the
         velocity term is the symmetric bilinear form :math:`B(\dot q, \dot q_r) =
         C(q, \dot q)\dot q_r` with :math:`B(v, v) = c(q, v)`, so by polarisation
-        :math:`B(a, b) = (c(q, a + b) - c(q, a - b))/4`, in which :math:`G` cancels.
+        :math:`B(a, b) = (c(q, a + b) - c(q, a - b))/4`, each :math:`c` in zero gravity.
 
         Parameters
         ----------
@@ -196,42 +185,35 @@ class PandaModel(OwnsClient):
         ndarray, shape (7,)
             [N m].
         """
-        q = self._q(q)
-        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
-        return self._reference_torque(q, dq, dq_r, _rate(ddq_r, "ddq_r"), self._body)
+        return self._reference_torque("", *self._checked_reference(q, dq, dq_r, ddq_r))
 
-    def _reference_torque(self, q, dq, dq_r, ddq_r, body: int) -> np.ndarray:
+    def _reference_torque(self, which: str, q, dq, dq_r, ddq_r) -> np.ndarray:
+        """reference_torque of the arm (``which = ""``) or of the unit mass (``"unit"``)."""
         zero = np.zeros(N)
-        velocity_term = (self._id(q, dq + dq_r, zero, body)
-                         - self._id(q, dq - dq_r, zero, body)) / 4
-        return self._id(q, zero, ddq_r, body) + velocity_term
+        free = f"{which}_free" if which else "free"
+        velocity_term = (self._rnea(free, q, dq + dq_r, zero)
+                         - self._rnea(free, q, dq - dq_r, zero)) / 4
+        return self._rnea(which or "arm", q, zero, ddq_r) + velocity_term
 
     def payload_regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                           ddq_r: np.ndarray) -> np.ndarray:
         r"""Reference torque per kilogram of payload at the grasp point, :math:`Y_m` [N m/kg].
 
-        The torque is linear in a point mass, so :math:`Y_m` is the difference of
-        :meth:`reference_torque` between this model and a copy carrying one more
-        kilogram: the arm's own terms cancel exactly, leaving the payload's
-        kinematics, :math:`J_p^\top(J_p\ddot q_r + \dot J_p\dot q_r - g)`
+        The torque is linear in a point mass, so :math:`Y_m` is
+        :meth:`reference_torque` of the arm's kinematics carrying one kilogram at
+        the grasp point and nothing else: the payload's kinematics,
+        :math:`J_p^\top(J_p\ddot q_r + \dot J_p\dot q_r - g)`
         (:func:`pandalab.control.point_mass_regressor`, which this equals to
-        rounding). Three inverse-dynamics queries in C++: a few times faster than
-        the Jacobian and its derivative in numpy, which matters at 1 kHz.
+        rounding).
 
         Parameters are as for :meth:`reference_torque`; returns shape (7,).
         """
-        q = self._q(q)
-        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
-        ddq_r = _rate(ddq_r, "ddq_r")
-        if self._unit_body is None:
-            self._unit_body = self._load(self.payload_mass + 1.0)
-        return (self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body)
-                - self._reference_torque(q, dq, dq_r, ddq_r, self._body))
+        return self._reference_torque("unit", *self._checked_reference(q, dq, dq_r, ddq_r))
 
     def adaptive_terms(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                        ddq_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`reference_torque` and :meth:`payload_regressor` together, in six
-        inverse-dynamics queries instead of nine: what the adaptive law needs each period.
+        """:meth:`reference_torque` and :meth:`payload_regressor` together, the inputs
+        checked once: what the adaptive law needs each period.
 
         Returns
         -------
@@ -240,20 +222,15 @@ class PandaModel(OwnsClient):
         Y_m : ndarray, shape (7,)
             [N m/kg].
         """
-        q = self._q(q)
-        dq, dq_r = _rate(dq, "dq"), _rate(dq_r, "dq_r")
-        ddq_r = _rate(ddq_r, "ddq_r")
-        if self._unit_body is None:
-            self._unit_body = self._load(self.payload_mass + 1.0)
-        reference = self._reference_torque(q, dq, dq_r, ddq_r, self._body)
-        return reference, self._reference_torque(q, dq, dq_r, ddq_r, self._unit_body) - reference
+        state = self._checked_reference(q, dq, dq_r, ddq_r)
+        return self._reference_torque("", *state), self._reference_torque("unit", *state)
 
     def payload_dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""What one more kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
 
         .. math:: M_1 = J_p^\top J_p, \qquad b_1 = J_p^\top(\dot J_p \dot q - g)
 
-        per kilogram, from the copy of the model that carries it (as
+        per kilogram, from the model of that kilogram alone (as
         :meth:`payload_regressor`): for predicting the motion of the arm with an
         estimated payload (:class:`pandalab.control.EstimatedPayloadModel`).
 
@@ -265,22 +242,18 @@ class PandaModel(OwnsClient):
             [N m/kg].
         """
         q, dq = self._q(q), _rate(dq, "dq")
-        if self._unit_body is None:
-            self._unit_body = self._load(self.payload_mass + 1.0)
-        zero = np.zeros(N)
-        M = [np.array(p.calculateMassMatrix(body, self._full(q, self.finger_opening),
-                                            physicsClientId=self._client))[:N, :N]
-             for body in (self._unit_body, self._body)]
-        bias = [self._id(q, dq, zero, body) for body in (self._unit_body, self._body)]
-        return M[0] - M[1], bias[0] - bias[1]
+        unit, data = self._models["unit"]
+        return pin.crba(unit, data, q), pin.rnea(unit, data, q, dq, np.zeros(N))
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
-        q = self._q(q)
-        return self._id(q, _rate(dq, "dq"), _rate(ddq, "ddq"))
+        q, dq, ddq = self._q(q), _rate(dq, "dq"), _rate(ddq, "ddq")
+        return pin.rnea(self._arm, self._arm_data, q, dq, ddq)
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        r"""Acceleration under a torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2]."""
+        r"""Acceleration under a torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2].
+
+        Featherstone's articulated-body algorithm: :math:`O(n)`, no matrix inverted.
+        """
         q, dq, tau = self._q(q), _rate(dq, "dq"), _rate(tau, "tau")
-        bias = self._id(q, dq, np.zeros(N))
-        return np.linalg.solve(self.mass_matrix(q), tau - bias)
+        return pin.aba(self._arm, self._arm_data, q, dq, tau)

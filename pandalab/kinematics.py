@@ -15,6 +15,15 @@ the flange (``panda_link8``), the hand and the grasp point between the fingertip
 (``panda_grasptarget``).  All poses are in the world frame, which is the base
 frame of the arm (the robot is loaded at the origin).
 
+Two evaluations of one chain
+----------------------------
+:func:`mdh_transform` and :func:`link_poses` are the chain as the book derives
+it, a product of the table's rows in numpy. :func:`fk`, :func:`jacobian`,
+:func:`jacobian_dot` and :func:`ik`, which control loops call thousands of times
+a second, evaluate the same frames with Pinocchio (:mod:`pandalab.rigid_body`)
+from the URDF, whose joint origins are the table's rows; the two agree to
+rounding (``tests/test_kinematics.py``).
+
 Frames
 ------
 ``"link1"`` .. ``"link7"``, ``"flange"``, ``"hand"``, ``"grasp"`` (the default
@@ -35,13 +44,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 from scipy.linalg import lapack
 
-from pandalab import robot
+from pandalab import rigid_body, robot
 from pandalab._checks import (
+    Bounds,
     as_bounded_vector,
     as_count,
-    as_joint_vector,
     as_positive,
     as_rng,
     as_vector,
@@ -87,7 +97,6 @@ FRAMES = (*LINK_FRAMES, "camera")
 _A, _D, _ALPHA, _THETA0 = MDH_TABLE.T
 _CA, _SA = np.cos(_ALPHA), np.sin(_ALPHA)
 _N_ROWS = len(MDH_TABLE)
-_HAND = LINK_FRAMES.index("hand")
 _LIMITS = robot.joint_limits()
 
 
@@ -152,33 +161,40 @@ def _mdh_steps(theta: np.ndarray) -> np.ndarray:
     return T
 
 
-# Levi-Civita symbol laid out so that (a outer b).reshape(9) @ _EPS9 = a x b.
-_EPS9 = np.zeros((3, 3, 3))
-_EPS9[0, 1, 2] = _EPS9[1, 2, 0] = _EPS9[2, 0, 1] = 1.0
-_EPS9[0, 2, 1] = _EPS9[2, 1, 0] = _EPS9[1, 0, 2] = -1.0
-_EPS9 = _EPS9.transpose(1, 2, 0).reshape(9, 3)
+_JOINT_ANGLES = Bounds(_LIMITS.q_min, _LIMITS.q_max, "rad", tol=1e-9)
 
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product a x b of (..., 3) arrays.
-
-    One outer product and one matrix product: four times faster than slicing the
-    components for the (7, 3) stacks of the Jacobian, and bit-identical (the
-    entries of ``_EPS9`` are 0 and +-1, so no rounding is added).
-    """
-    outer = a[..., :, None] * b[..., None, :]
-    return outer.reshape(*outer.shape[:-2], 9) @ _EPS9
+# The chain in Pinocchio, and one workspace for it (the functions below are not
+# meant to be called from several threads at once).
+_MODEL = rigid_body.arm_model()
+_DATA = _MODEL.createData()
+_FRAME_IDS = {frame: rigid_body.frame_id(_MODEL, frame) for frame in FRAMES}
+_WORLD = pin.LOCAL_WORLD_ALIGNED     # Jacobians at the frame's origin, world axes
 
 
 def _check_q(q, name: str = "q") -> np.ndarray:
     """Validate a joint vector once, at the public boundary."""
-    return as_joint_vector(q, name, _LIMITS.q_min, _LIMITS.q_max, "rad", tol=1e-9)
+    return _JOINT_ANGLES(q, name)
 
 
-def _frame_index(frame: str) -> int:
-    if frame not in FRAMES:
+def _frame_id(frame: str) -> int:
+    """Pinocchio's index of one of ``FRAMES``, or ValueError."""
+    index = _FRAME_IDS.get(frame) if isinstance(frame, str) else None
+    if index is None:
         raise ValueError(f"unknown frame {frame!r}; valid frames are {', '.join(FRAMES)}")
-    return FRAMES.index(frame)
+    return index
+
+
+def _placement(q: np.ndarray, index: int) -> np.ndarray:
+    """World pose (4, 4) of frame ``index`` at a validated ``q``."""
+    pin.forwardKinematics(_MODEL, _DATA, q)
+    return pin.updateFramePlacement(_MODEL, _DATA, index).homogeneous
+
+
+def _placement_and_jacobian(q: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """World pose (4, 4) and geometric Jacobian (6, 7) of frame ``index``."""
+    pin.computeJointJacobians(_MODEL, _DATA, q)
+    T = pin.updateFramePlacement(_MODEL, _DATA, index).homogeneous
+    return T, pin.getFrameJacobian(_MODEL, _DATA, index, _WORLD)
 
 
 def _chain(q: np.ndarray) -> np.ndarray:
@@ -191,12 +207,6 @@ def _chain(q: np.ndarray) -> np.ndarray:
     for i in range(1, _N_ROWS):               # 0T_i = 0T_{i-1} (i-1)T_i
         np.dot(poses[i - 1], steps[i], out=poses[i])   # dot: half the overhead of @
     return poses
-
-
-def _pose(poses: np.ndarray, index: int) -> np.ndarray:
-    if FRAMES[index] == "camera":
-        return poses[_HAND] @ robot.T_HAND_CAMERA
-    return poses[index]
 
 
 def link_poses(q) -> np.ndarray:
@@ -246,26 +256,8 @@ def fk(q, frame: str = "grasp") -> np.ndarray:
     >>> bool(np.allclose(T[:3, 2], [0.0, 0.0, -1.0]))
     True
     """
-    index = _frame_index(frame)
-    return _pose(_chain(_check_q(q)), index).copy()
-
-
-def _jacobian_terms(poses: np.ndarray, index: int):
-    """Joint axes z_i, joint origins o_i (7, 3), the point p (3,), joints in use."""
-    n = min(index + 1, robot.N_JOINTS)    # link k moves with joints 1..k only
-    z = poses[: robot.N_JOINTS, :3, 2]     # MDH: the z axis of frame i is joint axis i
-    o = poses[: robot.N_JOINTS, :3, 3]
-    p = _pose(poses, index)[:3, 3]
-    return z, o, p, n
-
-
-def _geometric_jacobian(poses: np.ndarray, index: int) -> np.ndarray:
-    """:func:`jacobian` from the chain of a validated configuration."""
-    z, o, p, n = _jacobian_terms(poses, index)
-    J = np.zeros((6, robot.N_JOINTS))
-    J[:3, :n] = _cross(z[:n], p - o[:n]).T
-    J[3:, :n] = z[:n].T
-    return J
+    index = _frame_id(frame)
+    return _placement(_check_q(q), index)
 
 
 def jacobian(q, frame: str = "grasp") -> np.ndarray:
@@ -294,7 +286,8 @@ def jacobian(q, frame: str = "grasp") -> np.ndarray:
     numpy.ndarray, shape (6, 7)
         Linear rows first ([m/rad]), then angular rows ([rad/rad]).
     """
-    return _geometric_jacobian(_chain(_check_q(q)), _frame_index(frame))
+    index = _frame_id(frame)
+    return pin.computeFrameJacobian(_MODEL, _DATA, _check_q(q), index, _WORLD)
 
 
 def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
@@ -327,43 +320,25 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     numpy.ndarray, shape (6, 7)
         Linear rows first ([m/(rad s)]), then angular rows ([1/s]).
     """
-    q = _check_q(q)
-    dq = as_bounded_vector(dq, "dq", robot.N_JOINTS, unit="rad/s")
-    return _jacobian_pair(_chain(q), _frame_index(frame), dq)[1]
+    return jacobian_and_derivative(q, dq, frame)[1]
 
 
 def jacobian_and_derivative(q, dq, frame: str = "grasp") -> tuple[np.ndarray, np.ndarray]:
     """:func:`jacobian` and :func:`jacobian_dot` from one pass over the chain.
 
-    For loops that need both (the payload regressor at 1 kHz): half the cost of
-    the two calls.
+    For loops that need both (the payload regressor at 1 kHz).
 
     Returns
     -------
     J, dJ : numpy.ndarray, shape (6, 7) each
     """
+    index = _frame_id(frame)
     q = _check_q(q)
     dq = as_bounded_vector(dq, "dq", robot.N_JOINTS, unit="rad/s")
-    return _jacobian_pair(_chain(q), _frame_index(frame), dq)
-
-
-def _jacobian_pair(poses: np.ndarray, index: int, dq: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """J and dJ/dt along ``dq`` from the chain of a validated configuration."""
-    z, o, p, n = _jacobian_terms(poses, index)
-    z, o, w = z[:n], o[:n], z[:n] * dq[:n, None]   # w_j = z_j dq_j
-    omega = np.cumsum(w, axis=0)                   # omega_i, inclusive sums
-    # v_{o_i} = omega_i x o_i - sum_{j<=i} w_j x o_j (the j = i term vanishes).
-    m = np.cumsum(_cross(w, o), axis=0)
-    v_o = _cross(omega, o) - m
-    v_p = _cross(omega[-1], p) - m[-1]
-    dz = _cross(omega, z)
-    J, dJ = np.zeros((6, robot.N_JOINTS)), np.zeros((6, robot.N_JOINTS))
-    J[:3, :n] = _cross(z, p - o).T
-    J[3:, :n] = z.T
-    dJ[:3, :n] = (_cross(dz, p - o) + _cross(z, v_p - v_o)).T
-    dJ[3:, :n] = dz.T
-    return J, dJ
+    pin.computeJointJacobiansTimeVariation(_MODEL, _DATA, q, dq)
+    pin.updateFramePlacement(_MODEL, _DATA, index)
+    return (pin.getFrameJacobian(_MODEL, _DATA, index, _WORLD),
+            pin.getFrameJacobianTimeVariation(_MODEL, _DATA, index, _WORLD))
 
 
 # --------------------------------------------------------------------------- #
@@ -604,10 +579,9 @@ def _limited_step(J: np.ndarray, e: np.ndarray, lam: float, q: np.ndarray,
 def _lm_descent(T_target: np.ndarray, q: np.ndarray, index: int, posture: np.ndarray,
                 posture_gain: float, tols: tuple[float, float], max_iterations: int):
     """One Levenberg-Marquardt descent from ``q``: (q, e, converged)."""
-    poses = _chain(q)
-    e = _pose_error(_pose(poses, index), T_target)
+    T, J = _placement_and_jacobian(q, index)
+    e = _pose_error(T, T_target)
     E = _energy(e)
-    J = _geometric_jacobian(poses, index)
     mu, with_posture, history = 1.0, posture_gain > 0.0, [E]
     for _ in range(max_iterations):
         if _converged(e, *tols):
@@ -618,12 +592,11 @@ def _lm_descent(T_target: np.ndarray, q: np.ndarray, index: int, posture: np.nda
         d_posture = posture_gain * (posture - q) if with_posture else None
         q_new = np.clip(q + _limited_step(J, e, lam, q, d_posture),
                         _LIMITS.q_min, _LIMITS.q_max)
-        poses = _chain(q_new)
-        e_new = _pose_error(_pose(poses, index), T_target)
+        T, J_new = _placement_and_jacobian(q_new, index)
+        e_new = _pose_error(T, T_target)
         E_new = _energy(e_new)
         if E_new < (_POSTURE_PROGRESS if with_posture else 1.0) * E:
-            q, e, E = q_new, e_new, E_new
-            J = _geometric_jacobian(poses, index)
+            q, e, E, J = q_new, e_new, E_new, J_new
             mu = max(mu * _MU_DOWN, _MU_MIN)
         elif with_posture:
             # The null-space step moves the hand at second order; once that is what
@@ -730,7 +703,7 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
     True
     """
     T_target = check_pose(T_target, "T_target")
-    index = _frame_index(frame)
+    index = _frame_id(frame)
     posture = Q_MIDDLE if posture is None else _check_q(posture, "posture")
     # Clamped: the limits accept rounding of 1e-9 rad, the iterates none.
     q = np.clip(posture if q0 is None else _check_q(q0, "q0"), _LIMITS.q_min, _LIMITS.q_max)

@@ -177,6 +177,18 @@ def _set_inertial(link: ET.Element, p: LinkInertial) -> None:
         {k: f"{p.inertia[ij]:.9g}" for k, ij in zip(names, index, strict=True)})
 
 
+def _exact_angles(rpy: str) -> str:
+    """Angles that are multiples of pi/4 to the 12 digits written in pybullet_data's
+    URDF ("1.57079632679") in full double precision, as in ``MDH_TABLE``: the chain
+    and the frames computed from it then agree to rounding, not to 5e-12 rad."""
+    angles = []
+    for value in map(float, rpy.split()):
+        eighths = round(value / (np.pi / 4))
+        exact = eighths * (np.pi / 4)
+        angles.append(repr(exact) if abs(value - exact) < 1e-10 else repr(value))
+    return " ".join(angles)
+
+
 def urdf_text() -> str:
     """The Panda URDF with identified inertials, Franka's limits, absolute mesh paths."""
     src = pybullet_panda_dir()
@@ -190,6 +202,9 @@ def urdf_text() -> str:
             # Frame-only links (link8, grasptarget) carry a placeholder inertia of
             # 0.1 kg m^2 in pybullet_data that Bullet adds to joint 7 despite zero mass.
             _set_inertial(link, LinkInertial(name, 0.0, np.zeros(3), np.zeros((3, 3))))
+    for origin in root.iter("origin"):
+        if "rpy" in origin.attrib:
+            origin.set("rpy", _exact_angles(origin.get("rpy")))
     for mesh in root.iter("mesh"):
         rel = mesh.get("filename").removeprefix("package://")
         mesh.set("filename", str(src / rel))

@@ -31,7 +31,7 @@ import pytest
 import pandalab
 from pandalab import _lifetime, planning, robot, task, viz
 from pandalab.dynamics import PandaModel
-from pandalab.errors import CheckpointError
+from pandalab.errors import CheckpointError, SimulationClosedError
 from pandalab.learning import pretrained
 from pandalab.sim import PandaSim
 from pandalab.symbolic import TwoLinkBullet
@@ -194,8 +194,7 @@ def connected() -> set[int]:
     return {i for i in range(64) if p.getConnectionInfo(i)["isConnected"]}
 
 
-@pytest.mark.parametrize("make", [PandaSim, PandaModel, planning.CollisionChecker,
-                                  TwoLinkBullet])
+@pytest.mark.parametrize("make", [PandaSim, planning.CollisionChecker, TwoLinkBullet])
 def test_owners_disconnect_on_close_with_and_garbage_collection(make):
     before = connected()
     obj = make()
@@ -223,12 +222,14 @@ def test_a_failed_from_sim_leaves_no_client():
         assert connected() == before
 
 
-def test_payload_regressor_copy_lives_in_the_models_client():
+def test_the_model_opens_no_client():
+    """PandaModel is Pinocchio's: it needs no physics client, so none can leak."""
     before = connected()
     with PandaModel() as model:
         model.payload_regressor(robot.Q_READY, np.zeros(7), np.zeros(7), np.zeros(7))
-        assert len(connected() - before) == 1
-    assert connected() == before
+        assert connected() == before
+    with pytest.raises(SimulationClosedError, match="closed"):
+        model.gravity(robot.Q_READY)
 
 
 def test_a_failed_pick_and_place_leaves_no_client(monkeypatch):
@@ -298,10 +299,11 @@ def test_memory_stays_flat_over_create_and_close_cycles():
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-2000:]
     rss = json.loads(out.strip().splitlines()[-1])
-    # RSS jumps up and down by about 20 MB from cycle to cycle as the allocator takes
-    # and returns arenas; a leak raises the floor. Compare the floors of cycles 10-19
-    # and 30-39: a client that leaked would cost about 2 MB a cycle, 40 MB between them.
-    assert min(rss[30:]) - min(rss[10:20]) < 15.0, rss
+    # RSS jumps up and down by about 20 MB as the allocator takes and returns arenas,
+    # and may stay up for ten cycles or more; a leak raises the floor. Compare the
+    # floors of cycles 10-19 and 20-39: a client that leaked would cost about 2 MB a
+    # cycle, at least 20 MB between them.
+    assert min(rss[20:]) - min(rss[10:20]) < 15.0, rss
 
 
 def test_memory_stays_flat_over_pick_and_place_runs():

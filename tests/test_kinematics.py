@@ -102,7 +102,8 @@ def test_link_poses_is_the_product_of_the_table_rows(rng):
     for k, ((a, d, alpha, _), th) in enumerate(zip(kinematics.MDH_TABLE, theta, strict=True)):
         T = T @ kinematics.mdh_transform(a, alpha, d, th)
         np.testing.assert_allclose(poses[k], T, atol=1e-14)
-        np.testing.assert_allclose(kinematics.fk(q, kinematics.LINK_FRAMES[k]), T, atol=1e-14)
+        # fk is Pinocchio on the URDF: the same chain, multiplied in another order.
+        np.testing.assert_allclose(kinematics.fk(q, kinematics.LINK_FRAMES[k]), T, atol=1e-13)
 
 
 def test_fk_matches_pybullet_link_frames(bullet, rng):
@@ -123,10 +124,10 @@ def test_fk_default_is_the_grasp_point_and_camera_is_on_the_hand(rng):
     q = random_configurations(rng, 1)[0]
     np.testing.assert_array_equal(kinematics.fk(q), kinematics.fk(q, "grasp"))
     np.testing.assert_allclose(kinematics.fk(q, "camera"),
-                               kinematics.fk(q, "hand") @ robot.T_HAND_CAMERA, atol=1e-15)
+                               kinematics.fk(q, "hand") @ robot.T_HAND_CAMERA, atol=1e-14)
     T_hand, T_grasp = kinematics.fk(q, "hand"), kinematics.fk(q)
     np.testing.assert_allclose(T_grasp[:3, 3], T_hand[:3, 3] + robot.GRASP_OFFSET * T_hand[:3, 2],
-                               atol=1e-15)
+                               atol=1e-14)
 
 
 def test_fk_ready_pose_points_the_hand_down():
