@@ -10,7 +10,7 @@ segment, reversed) and carries it back over the wall to the start above
 (a) m-hat within 5 % of the truth: the time it enters the band and stays in it,
     and the final error, for 0.5, 1, 2, 3 kg; with the true state, and with
     1 mrad encoder noise and a JointFilter that predicts with the estimated
-    payload (``control.EstimatedPayloadModel``), at gamma = 5 and sigma_acc = 2
+    payload (``JointFilter.predict(tau, m_hat)``), at gamma = 5 and sigma_acc = 2
     (and, to show why, at the noise-free gamma = 20).
 (b) RMS tracking error at 2 kg: computed torque with the nominal model and with
     the true payload, and the adaptive law; the ratio nominal / adaptive.
@@ -49,11 +49,11 @@ import torch
 from _record import add_record_option, record
 
 from pandalab import control, kinematics, planning, rigid_body, robot, trajectory
+from pandalab.collision import CollisionChecker
 from pandalab.dynamics import PandaModel
 from pandalab.errors import CheckpointError
 from pandalab.estimation import JointFilter
 from pandalab.learning import networks
-from pandalab.planning import CollisionChecker
 from pandalab.sim import PandaSim
 
 WALL_CENTRE, WALL_SIZE = (0.5, 0.05, 0.15), (0.3, 0.04, 0.3)     # the planning chapter's [m]
@@ -100,8 +100,8 @@ def track(traj, controller, mass: float, *, dt: float = 1e-3, truth=None, filter
         sim.reset(traj.waypoints[0])
         jf = None
         if filtered:
-            jf = JointFilter(dt, SIGMA_Q, model=control.EstimatedPayloadModel(model, controller),
-                             sigma_acc=sigma_acc, q0=traj.waypoints[0])
+            jf = JointFilter(dt, SIGMA_Q, model=model, sigma_acc=sigma_acc,
+                             q0=traj.waypoints[0])   # run() gives it the payload estimate
         return control.run(sim, controller, traj, duration=traj.duration + HOLD,
                            joint_filter=jf, truth=truth, true_mass=mass)
 
@@ -211,7 +211,7 @@ def step_costs(traj, model, number: int, repeat: int,
         return call
 
     kinematic = adaptive(model)
-    kinematic._terms = kinematic._model_and_kinematic_terms   # numpy Y_m instead of C++
+    kinematic._terms = kinematic._model_and_kinematic_terms   # two calls, inputs checked twice
     learned, learned_name = learned_model(learned_dir)
     arm = rigid_body.arm_model()
     peer_models = [(m, m.createData()) for m in (
@@ -223,13 +223,13 @@ def step_costs(traj, model, number: int, repeat: int,
         for m, d in peer_models[:2] * 2 + peer_models[2:]:
             pin.rnea(m, d, q[0], dq[0], zero)
     rows = [
-        ("AdaptiveController, PandaModel (C++ regressor)", stepper(adaptive(model))),
-        ("AdaptiveController, point_mass_regressor (numpy J, dJ)", stepper(kinematic)),
+        ("AdaptiveController, PandaModel.adaptive_terms", stepper(adaptive(model))),
+        ("AdaptiveController, reference_torque + point_mass_regressor", stepper(kinematic)),
         ("ComputedTorque, PandaModel", stepper(control.ComputedTorque(model))),
         (f"AdaptiveController, LearnedModel: {learned_name}", stepper(adaptive(learned))),
         ("peer: 6 bare Pinocchio RNEA calls (the model's share)", raw_calls),
     ]
-    for _, fn in rows:   # warm up: the regressor's second model loads on its first call
+    for _, fn in rows:   # warm up
         fn()
     cpu, wall = interleaved_us([fn for _, fn in rows], number, repeat)
     return [(name, float(np.median(cpu[:, i])), float(np.percentile(cpu[:, i], 10)),
@@ -263,7 +263,7 @@ def main() -> None:
             print(f"  {r['mass']:5.1f}" + "".join(
                 f"  {r[c]['t_in_5pct']:13.3f} s {r[c]['final_err_pct']:8.2f} %" for c in cases))
         print(f"  (filters: {1e3 * SIGMA_Q:.0f} mrad encoder noise, JointFilter predicting with "
-              "EstimatedPayloadModel)")
+              "the payload estimate)")
         figures["convergence"] = rows
 
         rms = tracking(traj, model)

@@ -21,7 +21,7 @@ import torch
 from _record import add_record_option, record
 from bench_task import sweep  # a sibling script
 
-from pandalab import planning, task
+from pandalab import collision, task
 from pandalab.dynamics import PandaModel
 from pandalab.sim import PandaSim
 
@@ -44,7 +44,7 @@ def bare_setups(n: int) -> list[float]:
     """RSS after each of ``n`` create-and-close cycles of one run's three clients."""
     out = []
     for _ in range(n):
-        with PandaSim(), planning.CollisionChecker(), PandaModel():
+        with PandaSim(), collision.CollisionChecker(), PandaModel():
             pass
         gc.collect()
         out.append(rss_mb())

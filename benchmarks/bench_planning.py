@@ -33,7 +33,7 @@ import numpy as np
 from _record import add_record_option, record
 
 from pandalab import kinematics, planning, robot
-from pandalab.planning import CollisionChecker
+from pandalab.collision import CollisionChecker
 
 WALL_CENTRE, WALL_SIZE = (0.5, 0.05, 0.15), (0.3, 0.04, 0.3)
 START_POSITION, GOAL_POSITION = (0.5, -0.2, 0.15), (0.5, 0.3, 0.15)

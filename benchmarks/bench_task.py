@@ -14,6 +14,20 @@ pipeline without adaptation (the payload-free model throughout).
 
 ``--mass`` puts every run's box at one mass (the positions and seeds stay): at
 0.1 kg the estimate's few grams of error weigh most.
+
+Speed (issue "The robot's software as one object ..."), first, over ``--speed-runs``
+warm runs of the default pick and place (learned model, camera, friction, noise)
+in this process:
+
+* wall time / simulated time, median (target <= 0.5), beside the share of PyBullet's
+  own ``stepSimulation`` in the same runs: the floor no software of ours goes below;
+* one control period, the robot's software between a reading and a torque
+  (``RobotSoftware.estimate`` and ``command``: filter update and predict, the
+  controller, the learned model through its cache), in the thread's CPU time over
+  every period of the runs: median (target <= 100 us) and 99th percentile (target
+  <= 300 us), beside the raw ``stepSimulation`` call.
+
+``--configs`` with no names skips the sweep.
 """
 
 from __future__ import annotations
@@ -23,9 +37,10 @@ import json
 import time
 
 import numpy as np
+import pybullet
 from _record import add_record_option, record
 
-from pandalab import task
+from pandalab import loop, task
 
 CONFIGS = {
     "learned": {},                                   # the demonstration's defaults
@@ -79,10 +94,69 @@ def summarise(rows: list[dict]) -> dict:
             "sim_median_s": float(np.median([r["sim_s"] for r in rows]))}
 
 
+class _Timed:
+    """Thread-CPU and wall time of every call of a function, while installed."""
+
+    def __init__(self, owner, name: str):
+        self.owner, self.name, self.raw = owner, name, getattr(owner, name)
+        self.cpu_ns: list[int] = []
+        self.wall_ns: list[int] = []
+
+    def __enter__(self):
+        raw, cpu, wall = self.raw, self.cpu_ns, self.wall_ns
+
+        def timed(*args, **kwargs):
+            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+            out = raw(*args, **kwargs)
+            cpu.append(time.thread_time_ns() - c0)
+            wall.append(time.perf_counter_ns() - w0)
+            return out
+        setattr(self.owner, self.name, timed)
+        return self
+
+    def __exit__(self, *exc):
+        setattr(self.owner, self.name, self.raw)
+
+
+def speed(runs: int) -> dict:
+    """Wall / simulated time and the control period's cost over ``runs`` warm runs."""
+    task.pick_and_place((0.5, -0.2), 1.0, seed=100)            # warm: checkpoints, caches
+    ratios, floors, periods, steps = [], [], [], []
+    for seed in range(runs):
+        with (_Timed(pybullet, "stepSimulation") as step,
+              _Timed(loop.RobotSoftware, "estimate") as estimate,
+              _Timed(loop.RobotSoftware, "command") as command):
+            start = time.perf_counter()
+            result = task.pick_and_place((0.5, -0.2), 1.0, seed=seed)
+            wall = time.perf_counter() - start
+        ratios.append(wall / result.sim_time_s)
+        floors.append(sum(step.wall_ns) * 1e-9 / result.sim_time_s)
+        periods += [a + b for a, b in zip(estimate.cpu_ns, command.cpu_ns, strict=True)]
+        steps += step.cpu_ns
+    periods_us, steps_us = np.array(periods) * 1e-3, np.array(steps) * 1e-3
+    figures = {"runs": runs, "wall_over_sim_median": float(np.median(ratios)),
+               "step_simulation_over_sim_median": float(np.median(floors)),
+               "period_cpu_us_median": float(np.median(periods_us)),
+               "period_cpu_us_p99": float(np.percentile(periods_us, 99)),
+               "step_simulation_cpu_us_median": float(np.median(steps_us)),
+               "periods": len(periods)}
+    print(f"speed: {runs} warm runs of the default pick and place")
+    print(f"  wall / simulated time, median   {figures['wall_over_sim_median']:6.2f}  "
+          f"(target <= 0.5; PyBullet's stepSimulation alone: "
+          f"{figures['step_simulation_over_sim_median']:.2f})")
+    print(f"  one control period, CPU [us]    median {figures['period_cpu_us_median']:6.0f} "
+          f"(target <= 100), 99th percentile {figures['period_cpu_us_p99']:6.0f} "
+          f"(target <= 300) over {len(periods)} periods; raw stepSimulation median "
+          f"{figures['step_simulation_cpu_us_median']:.0f}\n")
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--configs", nargs="*", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--speed-runs", type=int, default=5,
+                        help="warm runs of the speed section (0: skip it)")
     parser.add_argument("--mass", type=float, help="every box at this mass [kg]")
     parser.add_argument("--json", help="write all rows and the summary here")
     add_record_option(parser)
@@ -92,6 +166,7 @@ def main() -> None:
     # One thread for the learned model's small networks: the same wall time at half
     # the CPU, and two benchmarks side by side on two cores do not thrash.
     torch.set_num_threads(1)
+    figures = {"speed": speed(args.speed_runs)} if args.speed_runs > 0 else {}
     runs = sweep(args.runs, mass=args.mass)
     rows, summary = [], {}
     for name in args.configs:
@@ -112,7 +187,8 @@ def main() -> None:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)
     if args.record:
         name = "bench_task" + ("" if args.mass is None else f"_{args.mass:g}kg".replace(".", "_"))
-        record(name, {"summary": [{"config": k, **v} for k, v in summary.items()]},
+        figures["summary"] = [{"config": k, **v} for k, v in summary.items()]
+        record(name, figures,
                options=vars(args), peers={
                    "true": "the same pipeline on the true arm model",
                    "fixed": "the same pipeline without adaptation (payload-free model)"})

@@ -43,6 +43,8 @@ parts:
           - file: appendix/api/dynamics
           - file: appendix/api/friction
           - file: appendix/api/symbolic
+          - file: appendix/api/two-link
+          - file: appendix/api/lyapunov
           - file: appendix/api/sim
           - file: appendix/api/learning-data
           - file: appendix/api/learning-experiments
@@ -51,9 +53,11 @@ parts:
           - file: appendix/api/learning-pretrained
           - file: appendix/api/perception
           - file: appendix/api/estimation
+          - file: appendix/api/collision
           - file: appendix/api/planning
           - file: appendix/api/trajectory
           - file: appendix/api/control
+          - file: appendix/api/loop
           - file: appendix/api/task
           - file: appendix/api/viz
           - file: appendix/api/style

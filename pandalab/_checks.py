@@ -125,6 +125,13 @@ def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:
     return int(n)
 
 
+def as_choice(value, name: str, allowed: tuple[str, ...]) -> str:
+    """Return ``value`` if it is one of ``allowed``, or raise ValueError listing them."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
+    return value
+
+
 def as_seed(seed, name: str = "seed") -> int:
     """Return ``seed`` as a non-negative int (numpy's seeds) or raise ValueError."""
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:

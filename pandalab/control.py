@@ -33,26 +33,26 @@ mass :math:`m` at the grasp point :math:`p(q)` adds
 :math:`Y_m = J_p^\top(J_p\ddot q_r + \dot J_p\dot q_r - g)`.
 
 Controllers see what the robot's software sees: joint readings (raw or
-filtered) and the reference; :func:`run` feeds them and records what happened.
+filtered) and the reference; :class:`pandalab.loop.RobotSoftware` feeds them each
+period, and :func:`pandalab.loop.run` runs it on the simulator and records what
+happened (``control.run`` and ``control.RunLog`` are its old names).
 Every command is clipped to the Panda's torque limits, as the robot would.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_spd_matrix, as_vector
-from pandalab.dynamics import Q_TOLERANCE
-from pandalab.kinematics import jacobian_and_derivative
+from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
+from pandalab.estimation import friction_estimate
 
 N = robot.N_JOINTS
 _TAU_MAX = robot.joint_limits().tau_max
-_Q_MIN, _Q_MAX = robot.joint_limits().q_min, robot.joint_limits().q_max
+_PAYLOAD = PointMassPayload()      # the payload's kinematics, for any arm model
 
 
 class DynamicsModel(Protocol):
@@ -112,11 +112,6 @@ creeps (a few mrad/s, common on a planned path) needs the whole level or it
 sticks: with 0.01, a joint creeping at 5 mrad/s got 46 % of it and stuck, and
 the error it built up was learned as payload (+25 % for a 0.1 kg box)."""
 
-FRICTION_SMOOTHING_ESTIMATE = 0.01
-"""Estimated velocity [rad/s] over which the joint filter's friction prediction
-changes sign (tanh): wider, because the estimate is noisy."""
-
-
 def _state(q, dq) -> tuple[np.ndarray, np.ndarray]:
     return as_vector(q, "q", N), as_vector(dq, "dq", N)
 
@@ -139,7 +134,10 @@ def point_mass_regressor(q, dq, dq_r, ddq_r) -> np.ndarray:
     .. math:: Y_m = J_p^\top \left(J_p\ddot q_r + \dot J_p(q, \dot q)\,\dot q_r - g\right)
 
     With :math:`\dot q_r = \dot q`, :math:`\ddot q_r = \ddot q` this is the
-    payload's share of the inverse dynamics, per unit mass.
+    payload's share of the inverse dynamics, per unit mass, and that is how it is
+    evaluated: the inverse dynamics of one kilogram alone at the grasp point
+    (:class:`pandalab.dynamics.PointMassPayload`); ``tests/test_rigid_body.py``
+    checks it against the formula with :math:`J_p` and :math:`\dot J_p`.
 
     Parameters
     ----------
@@ -161,10 +159,7 @@ def point_mass_regressor(q, dq, dq_r, ddq_r) -> np.ndarray:
     >>> print(np.round(Y, 2) + 0.0)   # + 0.0: no negative zeros
     [ 0.   -3.01  0.    4.63  0.    0.86  0.  ]
     """
-    J, dJ = jacobian_and_derivative(q, dq)
-    Jp, dJp = J[:3], dJ[:3]
-    acceleration = Jp @ as_vector(ddq_r, "ddq_r", N) + dJp @ as_vector(dq_r, "dq_r", N)
-    return Jp.T @ (acceleration - robot.GRAVITY)
+    return _PAYLOAD.regressor(q, dq, dq_r, ddq_r)
 
 
 def point_mass_dynamics(q, dq) -> tuple[np.ndarray, np.ndarray]:
@@ -177,9 +172,7 @@ def point_mass_dynamics(q, dq) -> tuple[np.ndarray, np.ndarray]:
     M_1 : numpy.ndarray, shape (7, 7)
     b_1 : numpy.ndarray, shape (7,)
     """
-    J, dJ = jacobian_and_derivative(q, dq)
-    Jp = J[:3]
-    return Jp.T @ Jp, Jp.T @ (dJ[:3] @ as_vector(dq, "dq", N) - robot.GRAVITY)
+    return _PAYLOAD.dynamics(q, dq)
 
 
 # --------------------------------------------------------------------------- #
@@ -441,7 +434,8 @@ class AdaptiveController:
 class CachedModel:
     r"""A slow model evaluated only when the arm has moved: the learned networks in a 1 kHz loop.
 
-    A query of the learned networks costs about 2 ms, twice the control period.
+    A query of the learned networks costs more than a control period
+    (``benchmarks/bench_control.py`` times it).
     The arm moves at most about 2 mrad in a period, so :math:`\hat M(q)`, the
     Christoffel symbols :math:`\hat\Gamma(q)` and :math:`\hat G(q)` are recomputed
     only when ``q`` is more than ``tolerance`` from where they were last
@@ -452,7 +446,8 @@ class CachedModel:
     Parameters
     ----------
     model : object with ``mass_matrix``, ``christoffel`` and ``gravity``
-        E.g. :class:`~pandalab.learning.networks.LearnedModel`.
+        E.g. :class:`~pandalab.learning.networks.LearnedModel` (whose
+        ``mass_and_christoffel`` gives the first two from one network pass).
     tolerance : float
         Largest joint displacement [rad] before the terms are recomputed.
 
@@ -467,12 +462,15 @@ class CachedModel:
         self.tolerance = as_positive(tolerance, "tolerance", 0.1)
         self.refreshes = 0
         self._q: np.ndarray | None = None
+        # One pass for both where the model offers it (LearnedModel: one network pass).
+        self._mass_and_christoffel = getattr(
+            model, "mass_and_christoffel", lambda q: (model.mass_matrix(q), model.christoffel(q)))
 
     def _terms(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q = as_vector(q, "q", N)
         if self._q is None or np.abs(q - self._q).max() > self.tolerance:
-            self._M, self._Gamma, self._G = (self.model.mass_matrix(q),
-                                             self.model.christoffel(q), self.model.gravity(q))
+            self._M, self._Gamma = self._mass_and_christoffel(q)
+            self._G = self.model.gravity(q)
             self._q = q.copy()
             self.refreshes += 1
         return self._M, self._Gamma, self._G
@@ -510,219 +508,44 @@ class CachedModel:
 class EstimatedPayloadModel:
     r"""The arm's model plus the payload an adaptive controller currently estimates.
 
-    What a joint filter should predict with once the hand holds something: the
-    arm alone mispredicts the acceleration by the payload's torque, the filter
-    trusts that prediction, and its biased velocity estimate then biases the
-    adaptation (with 1 mrad encoder noise, 2 kg was estimated at the 3 kg bound).
-    With :math:`\hat m` from ``controller``,
+    Kept for code written before the joint filter took the payload as an input:
+    ``JointFilter(..., model=model, coulomb=controller.coulomb)`` with
+    ``predict(tau, payload_mass=controller.m_hat)`` (what
+    :class:`pandalab.loop.RobotSoftware` does each period) predicts the same
+    without the filter holding the controller. With :math:`\hat m` from
+    ``controller``,
 
     .. math:: \ddot q = (M + \hat m J_p^\top J_p)^{-1}
-              \left(\tau - c - G - \hat m J_p^\top(\dot J_p\dot q - g)\right).
+              \left(\tau - c - G - \hat m J_p^\top(\dot J_p\dot q - g)\right)
+
+    (:func:`pandalab.dynamics.loaded_forward_dynamics`), with the Coulomb friction
+    the controller compensates taken off the torque at the estimated velocity
+    (:func:`pandalab.estimation.friction_estimate`).
 
     Parameters
     ----------
     model : DynamicsModel
         The arm without the payload (needs ``mass_matrix`` and ``inverse_dynamics``).
     controller : AdaptiveController
-        Supplies ``m_hat`` at each call, and the Coulomb levels it compensates
-        (if any): the prediction takes the same friction off the torque,
-        :math:`\mu \odot \tanh(\dot q / v_\epsilon)` at the estimated velocity
-        (:data:`FRICTION_SMOOTHING_ESTIMATE`),
-        or it would predict the compensation as acceleration (in the wrist,
-        0.15 N m on 0.007 kg m^2 is 20 rad/s^2).
+        Supplies ``m_hat`` and ``coulomb`` at each call.
     """
 
     def __init__(self, model: DynamicsModel, controller: AdaptiveController):
         self.model, self.controller = model, controller
-        # A model that computes the payload's terms itself does it faster (PandaModel).
-        self._payload = getattr(model, "payload_dynamics", point_mass_dynamics)
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Acceleration [rad/s^2] under ``tau`` [N m] with the estimated payload, shape (7,)."""
         q, dq = _state(q, dq)
-        m = self.controller.m_hat
-        M, bias = self.model.mass_matrix(q), self.model.inverse_dynamics(q, dq, np.zeros(N))
-        if m > 0:
-            M_1, b_1 = self._payload(q, dq)
-            M, bias = M + m * M_1, bias + m * b_1
         tau = as_vector(tau, "tau", N)
         if self.controller.coulomb is not None:
-            tau = tau - self.controller.coulomb * np.tanh(dq / FRICTION_SMOOTHING_ESTIMATE)
-        return np.linalg.solve(M, tau - bias)
+            tau = tau - friction_estimate(self.controller.coulomb, dq)
+        return loaded_forward_dynamics(self.model, _PAYLOAD, q, dq, tau, self.controller.m_hat)
 
 
-# --------------------------------------------------------------------------- #
-# The loop
-# --------------------------------------------------------------------------- #
+def __getattr__(name: str):
+    """The loop moved to :mod:`pandalab.loop`; its old names here still import."""
+    if name in ("run", "RunLog", "first_reading"):
+        from pandalab import loop
 
-def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
-          clock: float | None = None) -> str | None:
-    """Why the run must stop (tracking lost, or the arm at a joint limit), or None.
-
-    ``t`` is the time into this run [s], ``clock`` the simulator's (``sim.t``): a
-    run is often one motion of many, and its own time alone does not say when.
-    """
-    error = np.abs(q - q_d)
-    outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
-    if error.max() <= max_error and not len(outside):
-        return None
-    when = (f"t = {t:.3f} s" if clock is None
-            else f"t = {clock:.3f} s ({t:.3f} s into this motion)")
-    if error.max() > max_error:
-        j = int(np.argmax(error))
-        return f"tracking lost at {when}: joint {j + 1} is {q[j] - q_d[j]:+.3f} rad off"
-    j = int(outside[0])
-    return f"tracking lost at {when}: joint {j + 1} at {q[j]:+.3f} rad, past its limit"
-
-
-def first_reading(sim, attempts: int = 1000):
-    """The first joint reading ``sim`` gives (faults may drop some), or RuntimeError."""
-    for _ in range(attempts):
-        reading = sim.read_joints()
-        if reading is not None:
-            return reading
-    raise RuntimeError(f"no joint reading in {attempts} attempts: every reading is dropped")
-
-
-@dataclass
-class RunLog:
-    """What happened in :func:`run`, one row per control period.
-
-    Attributes
-    ----------
-    t : ndarray, shape (K,)
-        Time since the start [s].
-    q, dq : ndarray, shape (K, 7)
-        The true joint state (for evaluation and replays).
-    q_d, dq_d : ndarray, shape (K, 7)
-        The reference.
-    q_est : ndarray, shape (K, 7)
-        What the controller was given as q (reading or filter estimate).
-    tau : ndarray, shape (K, 7)
-        The commanded (clipped) torque [N m].
-    m_hat : ndarray, shape (K,)
-        The controller's mass estimate (NaN-free; zeros for non-adaptive laws).
-    V : ndarray, shape (K,) or None
-        The Lyapunov function, when a truth model was given.
-    recorded : ndarray, shape (K, d) or None
-        What ``record`` returned each period.
-    stopped : str or None
-        Why the run stopped before its end (``max_error`` exceeded), else None.
-    """
-
-    t: np.ndarray
-    q: np.ndarray
-    dq: np.ndarray
-    q_d: np.ndarray
-    dq_d: np.ndarray
-    q_est: np.ndarray
-    tau: np.ndarray
-    m_hat: np.ndarray
-    V: np.ndarray | None = field(default=None)
-    recorded: np.ndarray | None = field(default=None)
-    stopped: str | None = field(default=None)
-
-    def tracking_rms(self) -> float:
-        """RMS over time and joints of the true tracking error :math:`q - q_d` [rad]."""
-        return float(np.sqrt(np.mean((self.q - self.q_d) ** 2)))
-
-    def max_error(self) -> float:
-        """Largest absolute tracking error of any joint [rad]."""
-        return float(np.abs(self.q - self.q_d).max())
-
-
-def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
-        truth=None, true_mass: float = 0.0,
-        record: Callable[[], np.ndarray] | None = None,
-        max_error: float | None = None) -> RunLog:
-    """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
-
-    Each period: read the joints (noisy, as configured in ``sim``), update
-    ``joint_filter`` if given and use its estimate, command the torque, step.
-    A missing reading (``sim.read_joints()`` returning None, a fault) leaves the
-    filter's prediction standing; without a filter the last reading is reused.
-
-    Parameters
-    ----------
-    sim : PandaSim
-        The world; its time step is the control period.
-    controller : PD, PDGravity, ComputedTorque or AdaptiveController
-    trajectory : JointTrajectory
-        The reference; held at its end after ``trajectory.duration``.
-    duration : float, optional
-        Simulated time [s]; default the trajectory's duration.
-    joint_filter : JointFilter, optional
-        Filters the readings (predicts with the commanded torque).
-    truth : PandaModel, optional
-        The true arm with its payload: when given with an adaptive controller, V
-        is recorded (evaluation only; the controller never sees it).
-    true_mass : float
-        The true payload for V [kg].
-    record : callable, optional
-        Called before each step; its (d,) results are kept in ``RunLog.recorded``
-        (e.g. an object's pose and the gripper opening, for a replay).
-    max_error : float, optional
-        Stop when the estimated tracking error of any joint exceeds this [rad],
-        or a joint is past its limit (the log then ends there and says why in
-        ``stopped``, with the time on the simulator's clock ``sim.t`` and into
-        this run): a controller that has lost the reference should not drive
-        the arm on.
-
-    Returns
-    -------
-    RunLog
-    """
-    duration = trajectory.duration if duration is None else as_positive(duration, "duration",
-                                                                         3600.0)
-    steps = int(round(duration / sim.dt))
-    t = np.arange(steps) * sim.dt
-    q_d, dq_d, ddq_d = trajectory.sample_many(t)
-    log = {k: np.empty((steps, N)) for k in ("q", "dq", "q_est", "tau")}
-    m_hat = np.zeros(steps)
-    record_v = truth is not None and isinstance(controller, AdaptiveController)
-    V = np.empty(steps) if record_v else None
-    recorded = [] if record is not None else None
-    last = None
-    for k in range(steps):
-        reading = sim.read_joints()
-        if reading is not None:
-            last = reading
-        if joint_filter is not None:
-            if reading is not None:        # a missing reading: the prediction stands
-                joint_filter.update(reading.q)
-            q, dq = joint_filter.q, joint_filter.dq
-        else:
-            last = last or first_reading(sim)
-            q, dq = last.q, last.dq
-        stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error,
-                                                       getattr(sim, "t", None))
-        if stopped:
-            return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
-                                     log["tau"], m_hat, V, _stack(recorded)), k,
-                              stopped)
-        log["q"][k], log["dq"][k] = sim.q, sim.dq
-        if record is not None:
-            recorded.append(record())
-        if record_v:
-            V[k] = controller.lyapunov(truth.mass_matrix(sim.q), true_mass, sim.q, sim.dq,
-                                       q_d[k], dq_d[k])
-        tau = controller.command(q, dq, q_d[k], dq_d[k], ddq_d[k])
-        m_hat[k] = getattr(controller, "m_hat", 0.0)
-        log["q_est"][k], log["tau"][k] = q, tau
-        if joint_filter is not None:
-            joint_filter.predict(tau)
-        sim.step(tau)
-    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V,
-                  _stack(recorded))
-
-
-def _stack(recorded: list | None) -> np.ndarray | None:
-    return None if recorded is None else np.array(recorded).reshape(len(recorded), -1)
-
-
-def _truncated(log: RunLog, k: int, stopped: str) -> RunLog:
-    """The first ``k`` rows of ``log`` (those that ran), with the reason it stopped."""
-    rows = {name: getattr(log, name)[:k] for name in
-            ("t", "q", "dq", "q_d", "dq_d", "q_est", "tau", "m_hat")}
-    return RunLog(**rows, V=None if log.V is None else log.V[:k],
-                  recorded=None if log.recorded is None else log.recorded[:k], stopped=stopped)
+        return getattr(loop, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,7 +3,7 @@ r"""Schematic drawings of the course's systems, from the library's own geometry.
 Each drawing reads its numbers from the modules it depicts, so that it cannot
 drift from the code: the Panda's frames come from :func:`pandalab.kinematics.link_poses`,
 the two-link arm from :func:`pandalab.symbolic.planar_arm` and
-:data:`~pandalab.symbolic.TWO_LINK_PARAMS`, the camera from
+:data:`~pandalab.two_link.TWO_LINK_PARAMS`, the camera from
 :class:`pandalab.sim.CameraConfig` and :data:`pandalab.robot.T_HAND_CAMERA`, the
 scene from the constants of :mod:`pandalab.task`, and the module named under
 each block of a block diagram from the object that block stands for.
@@ -49,6 +49,7 @@ from pandalab import (
     symbolic,
     task,
     trajectory,
+    two_link,
     viz,
 )
 from pandalab._checks import as_vector
@@ -450,10 +451,10 @@ def _scene_3d(ax: Axes, points: np.ndarray) -> None:
 
 def _two_link_points(q: np.ndarray) -> dict[str, np.ndarray]:
     """Joints, tip and centres of mass of ``planar_arm(2)`` at ``q`` with
-    :data:`~pandalab.symbolic.TWO_LINK_PARAMS`, from the model's own expressions
+    :data:`~pandalab.two_link.TWO_LINK_PARAMS`, from the model's own expressions
     ``p_c``: joint 2 is link 2's point at distance 0, the tip the one at ``l2``."""
     arm = symbolic.planar_arm(2)
-    values = {s: symbolic.TWO_LINK_PARAMS[s.name] for s in arm.parameters}
+    values = {s: two_link.TWO_LINK_PARAMS[s.name] for s in arm.parameters}
     values |= dict(zip(arm.q, q.tolist(), strict=True))
     r2, l2 = arm.r[1], arm.l[1]
 
@@ -494,7 +495,7 @@ def two_link_arm(q=(0.6, 0.5), ax: Axes | None = None) -> Axes:
     r"""The planar two-link arm of the Euler-Lagrange chapter, at ``q``.
 
     The links, the joints (○) and the centres of mass (●), with the
-    parameters of :data:`pandalab.symbolic.TWO_LINK_PARAMS`: link lengths
+    parameters of :data:`pandalab.two_link.TWO_LINK_PARAMS`: link lengths
     :math:`l_1, l_2`, distances :math:`r_1, r_2` from each joint to its link's
     centre of mass, and the angles :math:`q_1` (from the x axis) and :math:`q_2`
     (relative to link 1), the convention of :func:`pandalab.symbolic.planar_arm`,
@@ -530,7 +531,7 @@ def two_link_arm(q=(0.6, 0.5), ax: Axes | None = None) -> Axes:
     """
     q = as_vector(q, "q", 2)
     P = _two_link_points(q)
-    reach = symbolic.TWO_LINK_PARAMS["l1"] + symbolic.TWO_LINK_PARAMS["l2"]
+    reach = two_link.TWO_LINK_PARAMS["l1"] + two_link.TWO_LINK_PARAMS["l2"]
     if ax is None:
         ax = _figure(3.3).add_axes((0.0, 0.0, 1.0, 1.0))
     theta = np.cumsum(q)                                       # absolute link angles
@@ -556,8 +557,8 @@ def two_link_arm(q=(0.6, 0.5), ax: Axes | None = None) -> Axes:
 
 
 def _parameter_table(ax: Axes, top_left: tuple[float, float]) -> None:
-    """The values of :data:`~pandalab.symbolic.TWO_LINK_PARAMS`, one column per link."""
-    params = symbolic.TWO_LINK_PARAMS
+    """The values of :data:`~pandalab.two_link.TWO_LINK_PARAMS`, one column per link."""
+    params = two_link.TWO_LINK_PARAMS
     x, y = top_left
     rows = [("", "link 1", "link 2")] + [
         (f"${name}_i$ [{unit}]", f"{params[name + '1']:g}", f"{params[name + '2']:g}")

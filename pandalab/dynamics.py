@@ -50,6 +50,59 @@ def _rate(x, name: str) -> np.ndarray:
     return as_bounded_vector(x, name, N, RATE_BOUND)
 
 
+class PointMassPayload:
+    r"""What one kilogram at the grasp point adds to the arm's dynamics: pure kinematics.
+
+    A point mass :math:`m` at the grasp point :math:`p(q)` adds :math:`m J_p^\top J_p`
+    to :math:`M`, :math:`m J_p^\top \dot J_p` to :math:`C` and :math:`-m J_p^\top g`
+    to :math:`G`. Each term is evaluated as the inverse dynamics of the arm's
+    kinematics carrying that kilogram and nothing else
+    (:func:`pandalab.rigid_body.point_mass_only`): exact, in one pass of recursive
+    Newton-Euler, and the same for any model of the arm itself (true or learned).
+
+    Parameters
+    ----------
+    finger_opening : float
+        Opening of each finger [m] (it moves the grasp point not at all, but the
+        model is built with the fingers locked).
+    """
+
+    def __init__(self, finger_opening: float = robot.FINGER_OPENING_MAX):
+        opening = as_positive(finger_opening, "finger_opening", robot.FINGER_OPENING_MAX,
+                              allow_zero=True)
+        unit = rigid_body.point_mass_only(rigid_body.arm_model(opening))
+        self._unit, self._unit_data = unit, unit.createData()
+        free = rigid_body.without_gravity(unit)
+        self._free, self._free_data = free, free.createData()
+
+    def regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                  ddq_r: np.ndarray) -> np.ndarray:
+        r""":math:`Y_m = J_p^\top(J_p\ddot q_r + \dot J_p(q, \dot q)\,\dot q_r - g)` [N m/kg].
+
+        The velocity term is bilinear in :math:`(\dot q, \dot q_r)`, formed by
+        polarisation as in :meth:`PandaModel.reference_torque`. Parameters as there;
+        returns shape (7,).
+        """
+        q, dq = _JOINT_ANGLES(q, "q"), _rate(dq, "dq")
+        return self._regressor(q, dq, _rate(dq_r, "dq_r"), _rate(ddq_r, "ddq_r"))
+
+    def _regressor(self, q, dq, dq_r, ddq_r) -> np.ndarray:
+        zero = np.zeros(N)
+        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, zero)
+                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, zero)) / 4
+        return pin.rnea(self._unit, self._unit_data, q, zero, ddq_r) + velocity_term
+
+    def dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r""":math:`M_1 = J_p^\top J_p` [kg m^2/kg] and :math:`b_1 = J_p^\top(\dot J_p
+        \dot q - g)` [N m/kg], shapes (7, 7) and (7,)."""
+        q, dq = _JOINT_ANGLES(q, "q"), _rate(dq, "dq")
+        return self._dynamics(q, dq)
+
+    def _dynamics(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
+        return (pin.crba(self._unit, self._unit_data, q),
+                pin.rnea(self._unit, self._unit_data, q, dq, np.zeros(N)))
+
+
 class PandaModel:
     r"""Rigid-body dynamics of the Panda with its identified inertials.
 
@@ -83,15 +136,15 @@ class PandaModel:
         self.finger_opening = as_positive(finger_opening, "finger_opening",
                                           robot.FINGER_OPENING_MAX, allow_zero=True)
         self.limits = robot.joint_limits()
-        arm = rigid_body.arm_model(self.finger_opening)
-        model = rigid_body.with_point_mass(arm, self.payload_mass)
-        unit = rigid_body.point_mass_only(arm)
-        # Each model with its own workspace: the arm with its payload, the same in
-        # zero gravity (velocity terms), and one kilogram alone (payload terms).
-        self._models = {name: (m, m.createData()) for name, m in (
-            ("arm", model), ("free", rigid_body.without_gravity(model)), ("unit", unit),
-            ("unit_free", rigid_body.without_gravity(unit)))}
-        self._arm, self._arm_data = self._models["arm"]
+        model = rigid_body.with_point_mass(rigid_body.arm_model(self.finger_opening),
+                                           self.payload_mass)
+        # Each model with its own workspace: the arm with its payload, and the same
+        # in zero gravity (its inverse dynamics at rest is the velocity term).
+        self._arm, self._arm_data = model, model.createData()
+        free = rigid_body.without_gravity(model)
+        self._free, self._free_data = free, free.createData()
+        self.payload = PointMassPayload(self.finger_opening)
+        """What one more kilogram at the grasp point adds (:class:`PointMassPayload`)."""
         self._open = True
 
     def close(self) -> None:
@@ -109,10 +162,6 @@ class PandaModel:
         if not self._open:
             raise SimulationClosedError("this PandaModel is closed; create a new one")
         return _JOINT_ANGLES(q, "q")
-
-    def _rnea(self, which: str, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
-        model, data = self._models[which]
-        return pin.rnea(model, data, q, dq, ddq)
 
     # -- queries ------------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -139,7 +188,7 @@ class PandaModel:
     def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Velocity torque :math:`c = C(q, \dot q)\dot q` [N m], shape (7,): one query."""
         q, dq = self._q(q), _rate(dq, "dq")
-        return self._rnea("free", q, dq, np.zeros(N))
+        return pin.rnea(self._free, self._free_data, q, dq, np.zeros(N))
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
         r"""Christoffel symbols of the first kind :math:`\Gamma_{ijk}(q)`, shape (7, 7, 7).
@@ -185,15 +234,13 @@ class PandaModel:
         ndarray, shape (7,)
             [N m].
         """
-        return self._reference_torque("", *self._checked_reference(q, dq, dq_r, ddq_r))
+        return self._reference_torque(*self._checked_reference(q, dq, dq_r, ddq_r))
 
-    def _reference_torque(self, which: str, q, dq, dq_r, ddq_r) -> np.ndarray:
-        """reference_torque of the arm (``which = ""``) or of the unit mass (``"unit"``)."""
+    def _reference_torque(self, q, dq, dq_r, ddq_r) -> np.ndarray:
         zero = np.zeros(N)
-        free = f"{which}_free" if which else "free"
-        velocity_term = (self._rnea(free, q, dq + dq_r, zero)
-                         - self._rnea(free, q, dq - dq_r, zero)) / 4
-        return self._rnea(which or "arm", q, zero, ddq_r) + velocity_term
+        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, zero)
+                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, zero)) / 4
+        return pin.rnea(self._arm, self._arm_data, q, zero, ddq_r) + velocity_term
 
     def payload_regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                           ddq_r: np.ndarray) -> np.ndarray:
@@ -208,7 +255,7 @@ class PandaModel:
 
         Parameters are as for :meth:`reference_torque`; returns shape (7,).
         """
-        return self._reference_torque("unit", *self._checked_reference(q, dq, dq_r, ddq_r))
+        return self.payload._regressor(*self._checked_reference(q, dq, dq_r, ddq_r))
 
     def adaptive_terms(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                        ddq_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,16 +270,15 @@ class PandaModel:
             [N m/kg].
         """
         state = self._checked_reference(q, dq, dq_r, ddq_r)
-        return self._reference_torque("", *state), self._reference_torque("unit", *state)
+        return self._reference_torque(*state), self.payload._regressor(*state)
 
     def payload_dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""What one more kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
 
         .. math:: M_1 = J_p^\top J_p, \qquad b_1 = J_p^\top(\dot J_p \dot q - g)
 
-        per kilogram, from the model of that kilogram alone (as
-        :meth:`payload_regressor`): for predicting the motion of the arm with an
-        estimated payload (:class:`pandalab.control.EstimatedPayloadModel`).
+        per kilogram (:meth:`PointMassPayload.dynamics`): for predicting the motion
+        of the arm with an estimated payload (:func:`loaded_forward_dynamics`).
 
         Returns
         -------
@@ -241,9 +287,7 @@ class PandaModel:
         b_1 : ndarray, shape (7,)
             [N m/kg].
         """
-        q, dq = self._q(q), _rate(dq, "dq")
-        unit, data = self._models["unit"]
-        return pin.crba(unit, data, q), pin.rnea(unit, data, q, dq, np.zeros(N))
+        return self.payload._dynamics(self._q(q), _rate(dq, "dq"))
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
@@ -257,3 +301,37 @@ class PandaModel:
         """
         q, dq, tau = self._q(q), _rate(dq, "dq"), _rate(tau, "tau")
         return pin.aba(self._arm, self._arm_data, q, dq, tau)
+
+
+def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq: np.ndarray,
+                            tau: np.ndarray, payload_mass: float) -> np.ndarray:
+    r"""Acceleration of the arm of ``model`` carrying a point mass at the grasp point.
+
+    .. math:: \ddot q = (M + m M_1)^{-1}\left(\tau - c - G - m\, b_1\right)
+
+    with :math:`M_1, b_1` from ``payload`` (:meth:`PointMassPayload.dynamics`): what
+    a joint filter predicts with once the hand holds an object whose mass the
+    controller estimates.
+
+    Parameters
+    ----------
+    model : object with ``mass_matrix(q)`` and ``inverse_dynamics(q, dq, ddq)``
+        The arm without the payload (true or learned).
+    payload : PointMassPayload
+    q, dq, tau : ndarray, shape (7,)
+        Joint angles [rad], velocities [rad/s] and torque [N m].
+    payload_mass : float
+        :math:`m` [kg], >= 0; at 0 this is ``model.forward_dynamics``.
+
+    Returns
+    -------
+    ndarray, shape (7,)
+        [rad/s^2].
+    """
+    q, dq, tau = _JOINT_ANGLES(q, "q"), _rate(dq, "dq"), _rate(tau, "tau")
+    m = as_positive(payload_mass, "payload_mass", allow_zero=True)
+    M, bias = model.mass_matrix(q), model.inverse_dynamics(q, dq, np.zeros(N))
+    if m > 0:
+        M_1, b_1 = payload._dynamics(q, dq)
+        M, bias = M + m * M_1, bias + m * b_1
+    return np.linalg.solve(M, tau - bias)

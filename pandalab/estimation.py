@@ -23,6 +23,11 @@ model, :math:`\sigma_a` only has to cover what the model misses (friction, a
 payload); without it, it must cover every acceleration the arm makes, so the
 filter trusts its prediction less and the readings more.
 
+Once the hand holds an object, the prediction takes its mass as an input,
+``predict(tau, payload_mass)``: the controller's current estimate, passed in by
+the robot's software each period (:class:`pandalab.loop.RobotSoftware`), so that
+the filter never holds the controller.
+
 :class:`LandmarkFilter` is an extended Kalman filter on the object's world
 position :math:`p`, a static landmark, observed through the camera as
 :math:`z = h(p) = (u, v, \text{depth})` (:func:`pandalab.perception.project`).
@@ -36,6 +41,7 @@ from scipy import stats
 
 from pandalab import robot
 from pandalab._checks import MIN_STD, as_float_in, as_positive, as_std, as_vector
+from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
 from pandalab.perception import Detection, project, project_jacobian
 
 N = robot.N_JOINTS
@@ -48,6 +54,21 @@ covariance), and no real sensor is anywhere near as precise."""
 
 MAX_REJECTIONS = 20
 """Readings in a row the gate of :class:`JointFilter` may refuse (20 ms at 1 kHz)."""
+
+FRICTION_SMOOTHING_ESTIMATE = 0.01
+"""Estimated velocity [rad/s] over which the joint filter's friction prediction
+changes sign (tanh): wider than the controller's, because the estimate is noisy."""
+
+
+def friction_estimate(coulomb: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    r"""Coulomb friction at an estimated velocity, :math:`\mu \odot \tanh(\dot q /
+    v_\epsilon)` [N m], :math:`v_\epsilon` = :data:`FRICTION_SMOOTHING_ESTIMATE`.
+
+    What the filter takes off a torque that compensates friction: otherwise it
+    would predict the compensation as acceleration (in the wrist, 0.15 N m on
+    0.007 kg m^2 is 20 rad/s^2).
+    """
+    return coulomb * np.tanh(dq / FRICTION_SMOOTHING_ESTIMATE)
 
 
 def gate_threshold(n: int = N, false_alarm: float = 1e-4) -> float:
@@ -85,6 +106,14 @@ class JointFilter:
     q0, dq0 : ndarray, shape (7,), optional
         Initial estimate (default: the ready pose at rest), with standard
         deviations ``sigma_q`` and 0.1 rad/s.
+    carry_payload : bool
+        Whether the prediction carries the payload mass that :meth:`predict` is
+        given (default). False predicts with the arm alone, the mistake that the
+        chapter "Adaptive control with an unknown payload" shows.
+    coulomb : array_like, shape (7,), optional
+        Coulomb friction levels [N m] that the commanded torque compensates (as
+        :class:`~pandalab.control.AdaptiveController` does): the prediction takes
+        :func:`friction_estimate` off the torque. Needs ``model``.
     gate : float, optional
         Outlier gate: a reading whose innovation has a squared Mahalanobis
         distance :math:`y^\top S^{-1} y` above ``gate`` is rejected (for 7
@@ -105,7 +134,7 @@ class JointFilter:
     def __init__(self, dt: float, sigma_q: float, *, model=None,
                  sigma_acc: float | None = None, sigma_dq: float | None = None,
                  q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
-                 gate: float | None = None):
+                 carry_payload: bool = True, coulomb=None, gate: float | None = None):
         self.dt = as_positive(dt, "dt", 1.0)
         # Each std at least MIN_STD: its square must not underflow to 0, which would
         # make R, and with it the innovation covariance, singular.
@@ -119,6 +148,12 @@ class JointFilter:
         q0 = robot.Q_READY if q0 is None else as_vector(q0, "q0", N)
         dq0 = np.zeros(N) if dq0 is None else as_vector(dq0, "dq0", N)
         self.kf = self._build(q0, dq0)
+        self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
+        if self.coulomb is not None and model is None:
+            raise ValueError("coulomb needs a model: the constant-velocity filter predicts "
+                             "no torque's effect")
+        self.carry_payload = bool(carry_payload)
+        self._payload_terms: PointMassPayload | None = None     # built at the first payload
         self.gate = None if gate is None else as_positive(gate, "gate", 1e6)
         self.rejected = 0          # readings refused by the gate, in total
         self._rejected_in_row = 0
@@ -154,19 +189,32 @@ class JointFilter:
         """Covariance of the estimate ``[q, dq]``, shape (14, 14)."""
         return self.kf.P.copy()
 
-    def predicted_acceleration(self, tau: np.ndarray) -> np.ndarray:
-        """The model's :math:`\\ddot q` at the current estimate (zero without a model)."""
+    def predicted_acceleration(self, tau: np.ndarray, payload_mass: float = 0.0) -> np.ndarray:
+        """The model's :math:`\\ddot q` at the current estimate (zero without a model),
+        with a point mass of ``payload_mass`` [kg] at the grasp point."""
         if self.model is None:
             return np.zeros(N)
         # The estimate may overshoot a limit by noise; the model is queried inside them.
-        q = np.clip(self.q, self.limits.q_min, self.limits.q_max)
-        return self.model.forward_dynamics(q, self.dq, tau)
+        q, dq = np.clip(self.q, self.limits.q_min, self.limits.q_max), self.dq
+        if self.coulomb is not None:
+            tau = tau - friction_estimate(self.coulomb, dq)
+        if payload_mass == 0.0 or not self.carry_payload:
+            return self.model.forward_dynamics(q, dq, tau)
+        if self._payload_terms is None:
+            self._payload_terms = PointMassPayload()
+        return loaded_forward_dynamics(self.model, self._payload_terms, q, dq, tau,
+                                       payload_mass)
 
-    def predict(self, tau: np.ndarray) -> None:
-        """Propagate one period under the commanded torque ``tau`` [N m], shape (7,)."""
+    def predict(self, tau: np.ndarray, payload_mass: float = 0.0) -> None:
+        """Propagate one period under the commanded torque ``tau`` [N m], shape (7,).
+
+        ``payload_mass`` [kg], in [0, 10]: the estimated mass in the hand (ignored
+        without a model, or when the filter was built with ``carry_payload=False``).
+        """
         tau = as_vector(tau, "tau", N)
+        payload_mass = as_float_in(payload_mass, "payload_mass", 0.0, 10.0, "kg")
         # x = F x + B u;  P = F P F' + Q
-        self.kf.predict(u=self.predicted_acceleration(tau).reshape(-1, 1))
+        self.kf.predict(u=self.predicted_acceleration(tau, payload_mass).reshape(-1, 1))
 
     def update(self, q_measured: np.ndarray, dq_measured: np.ndarray | None = None) -> bool:
         """Correct with one reading of the encoders (and of the velocities, if configured).
@@ -193,11 +241,15 @@ class JointFilter:
         return True
 
     def mahalanobis2(self, z: np.ndarray) -> float:
-        """Squared Mahalanobis distance of a reading from the prediction, :math:`y^T S^{-1} y`."""
-        kf = self.kf
-        y = z.reshape(-1, 1) - kf.H @ kf.x
-        S = kf.H @ kf.P @ kf.H.T + kf.R
-        return float((y.T @ np.linalg.solve(S, y))[0, 0])
+        r"""Squared Mahalanobis distance of a reading from the prediction, :math:`y^T S^{-1} y`.
+
+        The readings are the first ``len(z)`` states (:math:`H = [I \; 0]`), so
+        :math:`S = H P H^\top + R` is the leading block of :math:`P` plus :math:`R`.
+        """
+        kf, n = self.kf, self.kf.dim_z
+        y = np.ravel(z) - kf.x[:n, 0]
+        S = kf.P[:n, :n] + kf.R
+        return float(y @ np.linalg.solve(S, y))
 
 
 class LandmarkFilter:

@@ -63,6 +63,13 @@ class JointFriction:
         return cls(kind, robot.coulomb_friction_levels())
 
 
+def as_friction(friction: str | JointFriction | None) -> JointFriction:
+    """A :class:`JointFriction` as it is, or the one named (``None``: none), or ValueError."""
+    if isinstance(friction, JointFriction):
+        return friction
+    return JointFriction.from_name(friction)
+
+
 def friction_torque(friction: JointFriction, dq: np.ndarray) -> np.ndarray:
     r"""Friction torque on a *moving* arm, :math:`\tau_f(\dot q)` [N m], shape (7,).
 

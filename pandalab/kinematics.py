@@ -378,8 +378,8 @@ def rotation_vector(R) -> np.ndarray:
 def _rotation_vector(R: np.ndarray) -> np.ndarray:
     """:func:`rotation_vector` of a (3, 3) float array, in scalar arithmetic.
 
-    IK evaluates it every iteration; on nine Python floats it is five times faster
-    than on numpy views.
+    IK evaluates it every iteration: on nine Python floats numpy's per-call overhead
+    is avoided.
     """
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     # vee((R - R^T) / 2) = sin(theta) u

@@ -40,7 +40,7 @@ from pandalab._checks import (
 )
 from pandalab._lifetime import OwnsClient
 from pandalab.errors import SimulationClosedError
-from pandalab.friction import JointFriction
+from pandalab.friction import JointFriction, as_friction
 
 ARM_JOINTS = list(range(robot.N_JOINTS))
 """PyBullet joint indices of the arm."""
@@ -226,12 +226,6 @@ def _as_edges(size, upper: float) -> np.ndarray:
     return edges
 
 
-def _as_friction(friction: str | JointFriction | None) -> JointFriction:
-    if isinstance(friction, JointFriction):
-        return friction
-    return JointFriction.from_name(friction)
-
-
 class PandaSim(OwnsClient):
     r"""The Panda on a table in PyBullet, stepped under torque control.
 
@@ -276,7 +270,7 @@ class PandaSim(OwnsClient):
                  camera: CameraConfig | None = None, table: bool = True,
                  solver_iterations: int = 50, faults: Faults | None = None):
         self.dt = as_positive(dt, "dt", upper=0.01)
-        self.friction = _as_friction(friction)
+        self.friction = as_friction(friction)
         self.joint_noise_std = as_positive(joint_noise_std, "joint_noise_std", 1.0, True)
         self.velocity_noise_std = as_positive(velocity_noise_std, "velocity_noise_std", 10.0,
                                               True)

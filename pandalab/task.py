@@ -33,8 +33,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pandalab import control, kinematics, perception, planning, robot, trajectory
-from pandalab._checks import as_positive, as_vector
+from pandalab import (
+    collision,
+    control,
+    kinematics,
+    loop,
+    perception,
+    planning,
+    robot,
+    trajectory,
+)
+from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel
 from pandalab.errors import IKError, PlanningError
 from pandalab.estimation import JointFilter, LandmarkFilter
@@ -156,8 +165,8 @@ class TaskOptions:
                     or (value is None and name == "friction_compensation")):
                 raise ValueError(f"{name} = {value!r} must be True or False"
                                  + (" (or None)" if name == "friction_compensation" else ""))
-        _choice(self.model, "model", ("learned", "true"))
-        _choice(self.friction, "friction", ("dry", "none"))
+        as_choice(self.model, "model", ("learned", "true"))
+        as_choice(self.friction, "friction", ("dry", "none"))
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
@@ -176,11 +185,6 @@ def _compensates(options: TaskOptions) -> bool:
     if options.friction_compensation is None:
         return options.friction != "none"
     return bool(options.friction_compensation)
-
-
-def _choice(value, name: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
 
 
 @dataclass
@@ -303,6 +307,48 @@ def check_object_xy(object_xy) -> np.ndarray:
     return xy
 
 
+@dataclass(frozen=True)
+class Keyframes:
+    """The grasp-point poses a pick and place passes through (world frame, (4, 4) each).
+
+    Every pose points the hand down with the fingers along the world's y axis, the
+    way the object's faces are aligned.
+    """
+
+    pre_grasp: np.ndarray   # CLEARANCE above the grasp
+    grasp: np.ndarray       # GRASP_DEPTH below the object's top, at its centre
+    pre_place: np.ndarray   # CLEARANCE above the place
+    place: np.ndarray       # the grasp point where the object stands at GOAL_XY
+
+
+PLACE_HEIGHT = 0.002
+"""How far above the table the object's bottom is when the hand lets it go [m]."""
+
+
+def keyframes(object_centre) -> Keyframes:
+    """The :class:`Keyframes` for an object whose centre is estimated at ``object_centre``.
+
+    A pure function of the estimate and the task's constants (:data:`GOAL_XY`,
+    :data:`OBJECT_SIZE`, :data:`GRASP_DEPTH`, :data:`CLEARANCE`,
+    :data:`PLACE_HEIGHT`): no simulator, no planner.
+
+    Parameters
+    ----------
+    object_centre : array_like, shape (3,)
+        Estimated centre of the object [m].
+
+    Examples
+    --------
+    >>> k = keyframes([0.5, -0.2, 0.04])
+    >>> k.grasp[:3, 3].round(3).tolist(), k.pre_grasp[2, 3].round(3)
+    ([0.5, -0.2, 0.04], np.float64(0.14))
+    """
+    centre = as_vector(object_centre, "object_centre", 3)
+    grasp = hand_down(centre + [0.0, 0.0, OBJECT_SIZE[2] / 2 - GRASP_DEPTH])
+    place = hand_down([*GOAL_XY, OBJECT_SIZE[2] - GRASP_DEPTH + PLACE_HEIGHT])
+    return Keyframes(grasp @ _lift(CLEARANCE), grasp, place @ _lift(CLEARANCE), place)
+
+
 class _PickAndPlace:
     """One run: the world, the robot's software, and the log they write."""
 
@@ -328,13 +374,12 @@ class _PickAndPlace:
             coulomb=robot.coulomb_friction_levels() if _compensates(options) else None)
         self.joint_filter = JointFilter(
             self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0,
-            q0=control.first_reading(self.sim).q,
-            gate=OUTLIER_GATE,
-            model=control.EstimatedPayloadModel(self.model, self.controller))
-        self.checker = planning.CollisionChecker()
+            q0=loop.first_reading(self.sim).q,
+            gate=OUTLIER_GATE, model=self.model, coulomb=self.controller.coulomb)
+        self.checker = collision.CollisionChecker()
         self.checker.add_box(WALL_CENTRE, WALL_SIZE)
         self.rng = np.random.default_rng(seed)
-        self.logs: list[tuple[int, control.RunLog]] = []
+        self.logs: list[tuple[int, loop.RunLog]] = []
         self.phases = {name: PhaseTiming() for name in PHASES}
         self.phase = 0
         self._phase_start: float | None = None
@@ -378,7 +423,7 @@ class _PickAndPlace:
                 self._check_held()
 
     def _run(self, traj, duration: float) -> None:
-        log = control.run(self.sim, self.controller, traj, duration=duration,
+        log = loop.run(self.sim, self.controller, traj, duration=duration,
                           joint_filter=self.joint_filter, record=self._record,
                           max_error=MAX_TRACKING_ERROR)
         if len(log.t):
@@ -483,15 +528,14 @@ class _PickAndPlace:
         return True
 
     def pick(self) -> None:
-        centre = self.object_estimate
+        poses = keyframes(self.object_estimate)
         self._enter("plan")
-        T_grasp = hand_down(centre + [0.0, 0.0, OBJECT_SIZE[2] / 2 - GRASP_DEPTH])
         self.checker.fingers = robot.FINGER_OPENING_MAX
-        q_pre = self._ik(T_grasp @ _lift(CLEARANCE), "above the object")
+        q_pre = self._ik(poses.pre_grasp, "above the object")
         path = self._plan(q_pre, "to the object")
         self._enter("approach")
         self._move(path)
-        self._straight(T_grasp)
+        self._straight(poses.grasp)
         self._enter("grasp")
         self.sim.close_gripper()
         self._hold(0.4)
@@ -501,11 +545,11 @@ class _PickAndPlace:
         self.controller.adapt = self.options.adaptive
         self._holding = True
         self._enter("lift")
-        self._straight(T_grasp @ _lift(CLEARANCE))
+        self._straight(poses.pre_grasp)
         self._hold(0.2)
         self.mass_estimate = self.controller.m_hat
         if self.mass_estimate > self.options.rated_payload:
-            self._put_back(T_grasp)
+            self._put_back(poses.grasp)
 
     def _put_back(self, T_grasp: np.ndarray) -> None:
         estimate = self.mass_estimate
@@ -526,9 +570,8 @@ class _PickAndPlace:
         T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
         self.checker.fingers = OBJECT_SIZE[1] / 2
         self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
-        z_grasp = OBJECT_SIZE[2] - GRASP_DEPTH + 0.002     # 2 mm above the table
-        T_place = hand_down([*GOAL_XY, z_grasp])
-        q_pre = self._ik(T_place @ _lift(CLEARANCE), "above the goal")
+        poses = keyframes(self.object_estimate)
+        q_pre = self._ik(poses.pre_place, "above the goal")
         path = self._plan(q_pre, "to the goal")
         self.controller.restart_average()
         self._move(path)
@@ -539,12 +582,12 @@ class _PickAndPlace:
         self.controller.m_hat = self.mass_estimate
         self.controller.adapt = False
         self._enter("place")
-        self._straight(T_place)
+        self._straight(poses.place)
         self._hold(0.2)
         self._enter("release")
         self._release()
         self._enter("retreat")
-        self._straight(T_place @ _lift(CLEARANCE))
+        self._straight(poses.pre_place)
 
     def _release(self) -> None:
         """Open the hand; from that instant the model carries no payload (keeping the

@@ -262,8 +262,8 @@ class JointTrajectory:
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Desired state at time ``t`` [s], clamped to ``[0, duration]``.
 
-        Some 40 us a call here; a 1 kHz loop can take its whole reference from one
-        call of :meth:`sample_many` instead (about 1 us a sample).
+        A 1 kHz loop does better to take its whole reference from one call of
+        :meth:`sample_many`, which evaluates every sample in one pass.
 
         Returns
         -------

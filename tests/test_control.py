@@ -35,10 +35,9 @@ def track(controller, motion, mass, *, dt=1e-3, extra=0.5, truth=None, **sim_opt
 
 
 def filtered_adaptive(model):
-    """An adaptive controller and the joint filter that predicts with its estimate."""
+    """An adaptive controller and a joint filter, which the loop gives its estimate."""
     ctrl = control.AdaptiveController(model, 1e-3)
-    return ctrl, JointFilter(1e-3, sigma_q=1e-3, sigma_acc=2.0, q0=Q0,
-                             model=control.EstimatedPayloadModel(model, ctrl))
+    return ctrl, JointFilter(1e-3, sigma_q=1e-3, sigma_acc=2.0, q0=Q0, model=model)
 
 
 # -- gains --------------------------------------------------------------------
@@ -270,12 +269,19 @@ def test_estimated_payload_model_predicts_with_the_current_estimate(model, rng):
                                        loaded.forward_dynamics(q, dq, tau), atol=1e-8)
 
 
-def test_payload_terms_from_pybullet_match_the_kinematic_ones(model, rng):
+def test_payload_terms_are_the_jacobian_formulas(model, rng):
+    """M_1 = J_p^T J_p and b_1 = J_p^T (dJ_p dq - g), with J_p from kinematics."""
+    from pandalab import kinematics
+
     for q in random_configurations(rng, 5):
         dq = rng.uniform(-1.5, 1.5, 7)
-        for fast, kinematic in zip(model.payload_dynamics(q, dq),
-                                   control.point_mass_dynamics(q, dq), strict=True):
-            np.testing.assert_allclose(fast, kinematic, atol=1e-9)
+        J, dJ = kinematics.jacobian_and_derivative(q, dq)
+        M_1, b_1 = control.point_mass_dynamics(q, dq)
+        np.testing.assert_allclose(M_1, J[:3].T @ J[:3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b_1, J[:3].T @ (dJ[:3] @ dq - robot.GRAVITY), rtol=0,
+                                   atol=1e-12)
+        for fast, kinematic in zip(model.payload_dynamics(q, dq), (M_1, b_1), strict=True):
+            np.testing.assert_allclose(fast, kinematic, rtol=0, atol=1e-12)
 
 
 def test_cached_model_agrees_with_its_model_and_refreshes_only_when_q_moves(model, rng):

@@ -183,3 +183,18 @@ def test_landmark_filter_refuses_a_detection_it_cannot_fuse(detection, match):
     with pytest.raises(ValueError, match=match):
         f.update(detection, CameraConfig().intrinsics(), np.eye(4))
     assert f.n_updates == 0 and np.array_equal(f.p, [0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("sigma_dq", [None, 0.05])
+def test_the_gate_distance_is_the_innovation_of_filterpy(sigma_dq, rng):
+    """mahalanobis2 reads S off P's leading block: the same as y' (H P H' + R)^-1 y."""
+    f = JointFilter(1e-3, 1e-3, sigma_dq=sigma_dq)
+    for _ in range(3):
+        f.predict(rng.normal(size=7))
+        z = np.r_[robot.Q_READY + rng.normal(0, 1e-3, 7),
+                  rng.normal(0, 0.05, 7)][:f.kf.dim_z]
+        kf = f.kf
+        y = z - (kf.H @ kf.x).ravel()
+        expected = y @ np.linalg.solve(kf.H @ kf.P @ kf.H.T + kf.R, y)
+        assert f.mahalanobis2(z) == pytest.approx(expected, rel=1e-9)
+        f.update(z[:7], None if sigma_dq is None else z[7:])

@@ -39,7 +39,7 @@ from pandalab import control, robot
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter, LandmarkFilter
 from pandalab.perception import Detection
-from pandalab.planning import CollisionChecker
+from pandalab.collision import CollisionChecker
 from pandalab.sim import CameraConfig, PandaSim
 
 _kept = {}

@@ -5,8 +5,8 @@ import pybullet as p
 import pytest
 from conftest import random_configurations
 
-from pandalab import PlanningError, kinematics, planning, robot
-from pandalab.planning import CollisionChecker
+from pandalab import PlanningError, collision, kinematics, planning, robot
+from pandalab.collision import CollisionChecker
 from pandalab.sim import PandaSim
 
 WALL_CENTRE, WALL_SIZE = (0.5, 0.05, 0.15), (0.3, 0.04, 0.3)
@@ -103,9 +103,9 @@ def test_self_collision(q6, pair):
 
 def test_only_non_adjacent_pairs_are_checked():
     """Neighbours overlap in every configuration; the ready pose is still free."""
-    assert len(planning.SELF_PAIRS) == 39
-    excluded = {(a, b) for i, a in enumerate(planning.ROBOT_LINKS)
-                for b in planning.ROBOT_LINKS[i + 1:]} - set(planning.SELF_PAIRS)
+    assert len(collision.SELF_PAIRS) == 39
+    excluded = {(a, b) for i, a in enumerate(collision.ROBOT_LINKS)
+                for b in collision.ROBOT_LINKS[i + 1:]} - set(collision.SELF_PAIRS)
     neighbours = [(-1, 0), (0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6), (6, 8), (8, 9),
                   (8, 10)]
     assert set(neighbours) <= excluded
@@ -164,7 +164,7 @@ def test_held_box_is_checked_against_the_table():
 def test_point_speed_bound(checker):
     bound = checker.max_point_speed()
     assert 1.5 < bound < 2.5                                     # [m/rad]
-    assert planning.DEFAULT_RESOLUTION * bound < planning.DEFAULT_MARGIN
+    assert planning.DEFAULT_RESOLUTION * bound < collision.DEFAULT_MARGIN
     rng = np.random.default_rng(3)
     for q in random_configurations(rng, 50):
         dq = rng.normal(size=7)
@@ -278,3 +278,8 @@ def test_checker_from_sim_plans_without_touching_the_sim():
         assert len(path) > 2
         np.testing.assert_array_equal(true_state(world), q_before)
         np.testing.assert_array_equal(world.object_pose(obj)[0], pose_before[0])
+
+
+def test_the_checker_moved_to_collision_and_its_old_names_still_import():
+    assert planning.CollisionChecker is collision.CollisionChecker
+    assert planning.DEFAULT_MARGIN == collision.DEFAULT_MARGIN

@@ -205,3 +205,24 @@ def test_a_world_without_friction_gets_no_friction_compensation():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", friction="none")
     assert result.success, result.reason
     assert abs(result.mass_estimate_kg - 1.0) < 0.05
+
+
+def test_keyframes_grasp_the_centre_and_set_the_object_down_at_the_goal():
+    """The pure keyframe function, no simulator: where the hand goes, and why."""
+    centre = np.array([0.47, -0.23, task.OBJECT_SIZE[2] / 2 + 0.001])
+    k = task.keyframes(centre)
+    down = np.diag([1.0, -1.0, -1.0])
+    for T in (k.pre_grasp, k.grasp, k.pre_place, k.place):
+        np.testing.assert_allclose(T[:3, :3], down, atol=0)       # hand down, fingers along y
+    top = centre[2] + task.OBJECT_SIZE[2] / 2
+    np.testing.assert_allclose(k.grasp[:3, 3], [*centre[:2], top - task.GRASP_DEPTH],
+                               rtol=0, atol=1e-12)
+    for above, pose in ((k.pre_grasp, k.grasp), (k.pre_place, k.place)):
+        np.testing.assert_allclose(above[:3, 3] - pose[:3, 3], [0, 0, task.CLEARANCE],
+                                   rtol=0, atol=1e-12)
+    # Held at the grasp point, the object's bottom is PLACE_HEIGHT above the table.
+    bottom = k.place[2, 3] + task.GRASP_DEPTH - task.OBJECT_SIZE[2]
+    assert bottom == pytest.approx(task.PLACE_HEIGHT, abs=1e-12)
+    np.testing.assert_allclose(k.place[:2, 3], task.GOAL_XY, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"object_centre must have shape \(3,\)"):
+        task.keyframes([0.5, 0.2])

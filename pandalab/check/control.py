@@ -12,7 +12,7 @@ import functools
 import numpy as np
 import sympy as sp
 
-from pandalab import control, symbolic
+from pandalab import control, lyapunov, symbolic, two_link
 from pandalab.check._results import CheckResult, choice, compare, exercise
 from pandalab.dynamics import PandaModel
 
@@ -55,9 +55,9 @@ def _hint(result: CheckResult, hint: str) -> CheckResult:
 # ------------------------------------------------- the Lyapunov chapter (two links)
 
 @functools.lru_cache(maxsize=8)
-def _pd_gravity_ode(K_D: tuple[float, ...]) -> symbolic.ClosedLoopODE:
+def _pd_gravity_ode(K_D: tuple[float, ...]) -> lyapunov.ClosedLoopODE:
     # K_P and the set point do not enter dV/dt; any valid ones do.
-    return symbolic.closed_loop_ode(symbolic.pd_gravity_lyapunov(2), symbolic.TWO_LINK_PARAMS,
+    return lyapunov.closed_loop_ode(lyapunov.pd_gravity_lyapunov(2), two_link.TWO_LINK_PARAMS,
                                     dict(K_P=1.0, K_D=np.reshape(K_D, (2, 2))), [0.0, 0.0])
 
 
@@ -66,8 +66,8 @@ def pd_gravity_power(answer, q, dq, K_D) -> CheckResult:
     r"""Exercise: :math:`\dot V` [W] of PD with gravity compensation on the two-link arm,
     at the state ``q`` [rad], ``dq`` [rad/s], with the damping ``K_D`` [N m s/rad].
 
-    The reference is the derivative ``pandalab.symbolic.pd_gravity_lyapunov`` proves,
-    evaluated by :func:`pandalab.symbolic.closed_loop_ode`.
+    The reference is the derivative ``pandalab.lyapunov.pd_gravity_lyapunov`` proves,
+    evaluated by :func:`pandalab.lyapunov.closed_loop_ode`.
     """
     x = np.concatenate([np.asarray(q, dtype=float), np.asarray(dq, dtype=float)])
     expected = _pd_gravity_ode(_key(K_D)).V_dot(0.0, x)
@@ -83,10 +83,10 @@ _PROPOSAL_SET_POINT = (0.3, 0.2)   # [rad]; with the exact model dV/dt depends o
 
 
 @functools.lru_cache(maxsize=8)
-def _proposal_ode(K_p: tuple[float, ...], K_d: tuple[float, ...]) -> symbolic.ClosedLoopODE:
+def _proposal_ode(K_p: tuple[float, ...], K_d: tuple[float, ...]) -> lyapunov.ClosedLoopODE:
     q_d = np.array(_PROPOSAL_SET_POINT)
-    return symbolic.closed_loop_ode(
-        symbolic.proposal_lyapunov(2), symbolic.TWO_LINK_PARAMS,
+    return lyapunov.closed_loop_ode(
+        lyapunov.proposal_lyapunov(2), two_link.TWO_LINK_PARAMS,
         dict(K_P=np.reshape(K_p, (2, 2)), K_D=np.reshape(K_d, (2, 2)), Gamma=1.0),
         lambda t: (q_d, np.zeros(2), np.zeros(2)))
 
@@ -97,8 +97,8 @@ def proposal_power(answer, q_tilde, dq_tilde, K_p, K_d) -> CheckResult:
     (:math:`\hat a = a`), at the errors ``q_tilde`` [rad], ``dq_tilde`` [rad/s] from a
     set point at rest, with the gains ``K_p`` [N m/rad] and ``K_d`` [N m s/rad].
 
-    The reference is ``pandalab.symbolic.proposal_lyapunov``'s derivative, evaluated
-    by :func:`pandalab.symbolic.closed_loop_ode`.
+    The reference is ``pandalab.lyapunov.proposal_lyapunov``'s derivative, evaluated
+    by :func:`pandalab.lyapunov.closed_loop_ode`.
     """
     q_t, dq_t = np.asarray(q_tilde, dtype=float), np.asarray(dq_tilde, dtype=float)
     ode = _proposal_ode(_key(K_p), _key(K_d))
@@ -117,10 +117,10 @@ def proposal_power(answer, q_tilde, dq_tilde, K_p, K_d) -> CheckResult:
 
 @functools.lru_cache(maxsize=1)
 def _gravity_regressor():
-    Y_g, _ = symbolic.gravity_regressor(symbolic.planar_arm(2))
+    Y_g, _ = lyapunov.gravity_regressor(symbolic.planar_arm(2))
     arm = symbolic.planar_arm(2)
     return sp.lambdify([list(arm.q)], Y_g.xreplace(
-        {arm.g: symbolic.TWO_LINK_PARAMS["g"]}), "numpy")
+        {arm.g: two_link.TWO_LINK_PARAMS["g"]}), "numpy")
 
 
 @exercise("compute")
@@ -130,7 +130,7 @@ def adaptive_offset(answer, q_rest, a_tilde, K_P) -> CheckResult:
     :math:`K_P\tilde q = Y_g(q)\,\tilde a` at the resting pose ``q_rest`` [rad], with
     the parameter error ``a_tilde`` (estimate minus truth) and the stiffness ``K_P``.
 
-    The reference solves that condition with ``pandalab.symbolic.gravity_regressor``.
+    The reference solves that condition with ``pandalab.lyapunov.gravity_regressor``.
     """
     q_rest = np.asarray(q_rest, dtype=float)
     a_t = np.asarray(a_tilde, dtype=float)
@@ -257,9 +257,8 @@ _GAIN_OPTIONS = {
     "c": "The projection acts only while m̂ is at 0 or 3 kg: the γ = 20 estimate "
          "touches the bound early on, but its later swings around 2 kg, and its end, "
          "lie well inside [0, 3] kg.",
-    "d": "EstimatedPayloadModel predicts with whatever m̂ the controller holds, at "
-         "any gain; the run with the bare arm in the filter was the other one, far "
-         "worse.",
+    "d": "The filter predicts with whatever m̂ the loop hands it, at any gain; the "
+         "run with the bare arm in the filter was the other one, far worse.",
 }
 
 

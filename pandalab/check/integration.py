@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from pandalab import planning, task
+from pandalab import collision, task
 from pandalab.check._results import CheckResult, choice, compare, exercise
 
 __all__ = ["adaptation_times", "diagnose_fault", "first_colliding_s", "held_error_ratio",
@@ -133,7 +133,7 @@ def first_colliding_s(answer, q_a, q_b, s) -> CheckResult:
     """
     q_a, q_b = np.asarray(q_a, dtype=float), np.asarray(q_b, dtype=float)
     s = np.asarray(s, dtype=float)
-    with planning.CollisionChecker() as checker:
+    with collision.CollisionChecker() as checker:
         checker.add_box(task.WALL_CENTRE, task.WALL_SIZE)
         free = np.array([checker.is_free(q_a + s_k * (q_b - q_a)) for s_k in s])
     if free.all():

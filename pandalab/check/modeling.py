@@ -185,7 +185,7 @@ def two_link_gravity(answer, params: Mapping[str, float], q) -> CheckResult:
     answer : array_like, shape (2,), or None
         The reader's :math:`G(q)` [N m].
     params : mapping
-        The arm's parameters by name (e.g. ``symbolic.TWO_LINK_PARAMS``), SI units.
+        The arm's parameters by name (e.g. ``two_link.TWO_LINK_PARAMS``), SI units.
     q : array_like, shape (2,)
         The joint angles [rad].
     """

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pandalab import kinematics, perception, planning, robot
+from pandalab import collision, kinematics, perception, planning, robot
 from pandalab.check._results import CheckResult, choice, compare, exercise
 from pandalab.estimation import JointFilter
 
@@ -329,11 +329,11 @@ def min_jerk_duration(answer, distance: float, v_max: float) -> CheckResult:
 
 @exercise("compute")
 def configuration_is_free(answer, q, wall_centre, wall_size,
-                          margin: float = planning.DEFAULT_MARGIN) -> CheckResult:
+                          margin: float = collision.DEFAULT_MARGIN) -> CheckResult:
     """Exercise: whether the configuration ``q`` is free (``True`` or ``False``) in the
     scene of the planning chapter: the table and one box (``wall_centre``,
     ``wall_size`` [m]), at a clearance of ``margin`` [m]."""
-    with planning.CollisionChecker(margin=margin) as checker:
+    with collision.CollisionChecker(margin=margin) as checker:
         checker.add_box(wall_centre, wall_size)
         expected = bool(checker.is_free(q))
         clearance = checker.distance(q)

@@ -47,11 +47,11 @@ compensations use is the identified one, :func:`pandalab.robot.coulomb_friction_
 (a prior "known from identification"), unless ``mu`` is given, e.g. from the
 breakaway experiment :func:`estimate_static_friction`.
 
-**Cost** (``benchmarks/bench_experiments.py``). A rest takes about 330 control steps
-(the slowest closed-loop mode decays at about 20/s) at about 80 us each: 25 ms per
-gravity sample, 85 ms with two-sided compensation, 45-60 ms per mass configuration
-(90-135 ms with Coulomb compensation). The experiments run in one process: a
-second one gained little in that benchmark.
+**Cost** (``benchmarks/bench_experiments.py`` times it). A rest takes a few hundred
+control steps (the slowest closed-loop mode decays at about 20/s), two-sided
+compensation and Coulomb compensation more: the cost is counted in simulator
+steps. The experiments run in one process: a second one gained little in that
+benchmark.
 
 **Beyond a real Panda.** The probes accelerate light configurations by up to a few
 hundred rad/s^2 and a few rad/s within the window, past libfranka's limits (7.5-20
@@ -70,9 +70,17 @@ from scipy.stats import qmc
 from tqdm import tqdm  # text bars: tqdm.auto warns in a kernel without ipywidgets
 
 from pandalab import kinematics, robot
-from pandalab._checks import as_positive, as_rng, as_seed, as_vector, check_finite_result
+from pandalab._checks import (
+    as_choice,
+    as_count,
+    as_positive,
+    as_rng,
+    as_seed,
+    as_vector,
+    check_finite_result,
+)
 from pandalab.dynamics import PandaModel
-from pandalab.friction import JointFriction
+from pandalab.friction import JointFriction, as_friction
 from pandalab.learning.data import GravityDataset, MassDataset
 from pandalab.sim import PandaSim
 
@@ -201,41 +209,16 @@ class WindowStudy:
 
 
 # -- input checks ----------------------------------------------------------------
-# Upper ends of the counts of simulated steps: beyond them a run would take hours
-# (about 80 us a step), which is never what the caller meant.
+# Upper ends of the counts of simulated steps: beyond them a run would take hours,
+# which is never what the caller meant.
 MAX_STEPS = 1_000_000
 """Largest ``max_steps``, ``hold`` and probe ``window`` [steps] (1000 s simulated)."""
-
-
-def _as_count(value, name: str, low: int, high: int | None = None) -> int:
-    try:
-        ok = not isinstance(value, bool) and float(value).is_integer() and value >= low
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    if high is not None and value > high:
-        raise ValueError(f"{name} must be an integer <= {high}, got {value!r}")
-    return int(value)
 
 
 def _as_gains(gains) -> PDGains:
     if not isinstance(gains, PDGains):
         raise ValueError(f"gains must be a PDGains, got {type(gains).__name__}")
     return gains
-
-
-def _as_choice(value, name: str, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-    return value
-
-
-def _as_friction(friction) -> JointFriction:
-    """Validate early, with the sim's own message, before any sampling or stepping."""
-    if isinstance(friction, JointFriction):
-        return friction
-    return JointFriction.from_name(friction)
 
 
 def _friction_levels(mu) -> np.ndarray:
@@ -298,7 +281,7 @@ def sample_targets(n: int, rng: np.random.Generator, margin: float = 0.1,
     >>> q.shape, all(above_table(qi) for qi in q)
     ((5, 7), True)
     """
-    n = _as_count(n, "n", 1)
+    n = as_count(n, "n", 1)
     margin = as_positive(margin, "margin", 0.5, allow_zero=True)
     min_height = as_positive(min_height, "min_height", 0.3, allow_zero=True)
     lo, span = _LIMITS.q_min + margin, _LIMITS.q_max - _LIMITS.q_min - 2 * margin
@@ -391,8 +374,8 @@ def settle(sim: PandaSim, q_target: np.ndarray, gains: PDGains = DEFAULT_GAINS, 
     q_target = as_vector(q_target, "q_target", N)
     rest_tol = as_positive(rest_tol, "rest_tol", 1.0)
     jitter = as_positive(jitter, "jitter", 10.0, allow_zero=True)
-    hold = _as_count(hold, "hold", 1, MAX_STEPS)
-    max_steps = _as_count(max_steps, "max_steps", 1, MAX_STEPS)
+    hold = as_count(hold, "hold", 1, MAX_STEPS)
+    max_steps = as_count(max_steps, "max_steps", 1, MAX_STEPS)
     kp, kd = _as_gains(gains).kp, gains.kd
     # A joint without gains is not watched: its velocity follows from the others' by
     # the conservation of angular momentum about its axis (and its drift at the
@@ -481,12 +464,12 @@ def _seeds(seed: int) -> tuple[np.random.Generator, int]:
 
 
 def _rest_options(rest_tol, hold, max_steps, joint_noise_std, velocity_noise_std) -> dict:
-    hold = _as_count(hold, "hold", 1, MAX_STEPS)
+    hold = as_count(hold, "hold", 1, MAX_STEPS)
     if rest_tol is None:
         rest_tol = default_rest_tol(joint_noise_std, velocity_noise_std, hold)
     return dict(rest_tol=as_positive(rest_tol, "rest_tol", 1.0),
                 jitter=jitter_allowance(joint_noise_std, velocity_noise_std), hold=hold,
-                max_steps=_as_count(max_steps, "max_steps", 1, MAX_STEPS))
+                max_steps=as_count(max_steps, "max_steps", 1, MAX_STEPS))
 
 
 def _warn_dropped(dropped: int, n: int) -> None:
@@ -514,7 +497,7 @@ def _run_all(task, targets: np.ndarray, seed: int, sim_options: dict, options: d
 
 
 def _sim_options(friction, joint_noise_std, velocity_noise_std) -> dict:
-    return dict(table=False, friction=_as_friction(friction),
+    return dict(table=False, friction=as_friction(friction),
                 joint_noise_std=as_positive(joint_noise_std, "joint_noise_std", 1.0, True),
                 velocity_noise_std=as_positive(velocity_noise_std, "velocity_noise_std", 10.0,
                                                True))
@@ -588,9 +571,9 @@ def collect_gravity(n: int, *, seed: int = 0, friction: str | JointFriction | No
     >>> bool(gravity_label_error(ds).overall < 1e-2)  # relative to the RMS of G
     True
     """
-    n = _as_count(n, "n", 1)
+    n = as_count(n, "n", 1)
     sim_options = _sim_options(friction, joint_noise_std, velocity_noise_std)
-    options = dict(compensation=_as_choice(compensation, "compensation", GRAVITY_COMPENSATIONS),
+    options = dict(compensation=as_choice(compensation, "compensation", GRAVITY_COMPENSATIONS),
                    mu=_friction_levels(mu), gains=_as_gains(gains),
                    rest=_rest_options(rest_tol, hold, max_steps, joint_noise_std,
                                       velocity_noise_std))
@@ -690,7 +673,7 @@ def acceleration_noise_std(window: int, dt: float, sigma: float) -> float:
     >>> round(acceleration_noise_std(3, 1e-3, 1e-5), 3)  # sqrt(6) * 1e-5 / 1e-6
     24.495
     """
-    window = _as_count(window, "window", 3, MAX_STEPS)
+    window = as_count(window, "window", 3, MAX_STEPS)
     dt = as_positive(dt, "dt", 1.0)
     sigma = as_positive(sigma, "sigma", 1.0, allow_zero=True)
     A = _fit_design(window)
@@ -990,8 +973,8 @@ def collect_mass(n_configs: int, *, seed: int = 0, friction: str | JointFriction
     >>> float(mass_error(ds)) < 1e-4
     True
     """
-    n_configs = _as_count(n_configs, "n_configs", 1)
-    window = _as_count(window, "window", 3, MAX_STEPS)
+    n_configs = as_count(n_configs, "n_configs", 1)
+    window = as_count(window, "window", 3, MAX_STEPS)
     sim_options = _sim_options(friction, joint_noise_std, velocity_noise_std)
     options = _mass_options(method, probes, probe_scale, compensation, mu, gains, rest_tol,
                             hold, max_steps, joint_noise_std, velocity_noise_std)
@@ -1008,10 +991,10 @@ def collect_mass(n_configs: int, *, seed: int = 0, friction: str | JointFriction
 
 def _mass_options(method, probes, probe_scale, compensation, mu, gains, rest_tol, hold,
                   max_steps, joint_noise_std, velocity_noise_std) -> dict:
-    return dict(method=_as_choice(method, "method", ACCELERATION_METHODS),
-                probes=_as_choice(probes, "probes", PROBE_DESIGNS),
+    return dict(method=as_choice(method, "method", ACCELERATION_METHODS),
+                probes=as_choice(probes, "probes", PROBE_DESIGNS),
                 probe_scale=as_positive(probe_scale, "probe_scale", 5.0),
-                compensation=_as_choice(compensation, "compensation", MASS_COMPENSATIONS),
+                compensation=as_choice(compensation, "compensation", MASS_COMPENSATIONS),
                 mu=_friction_levels(mu), gains=_as_gains(gains),
                 rest=_rest_options(rest_tol, hold, max_steps, joint_noise_std,
                                    velocity_noise_std),
@@ -1047,10 +1030,10 @@ def window_tradeoff(windows: list[int], *, sigma: float = ENCODER_NOISE_STD, n_c
     """
     if isinstance(windows, str) or not hasattr(windows, "__iter__"):
         raise ValueError(f"windows must be a list of window lengths, got {windows!r}")
-    windows = [_as_count(w, "window", 3, MAX_STEPS) for w in windows]
+    windows = [as_count(w, "window", 3, MAX_STEPS) for w in windows]
     if not windows:
         raise ValueError("windows must hold at least one window length, got []")
-    n_configs = _as_count(n_configs, "n_configs", 1)
+    n_configs = as_count(n_configs, "n_configs", 1)
     sigma = as_positive(sigma, "sigma", 1.0, allow_zero=True)
     medians = []
     for noise in (0.0, sigma):
@@ -1108,11 +1091,11 @@ def estimate_static_friction(n_configs: int = 2, *, seed: int = 0,
     ndarray, shape (7,)
         Estimated static levels [N m].
     """
-    n_configs = _as_count(n_configs, "n_configs", 1)
+    n_configs = as_count(n_configs, "n_configs", 1)
     sim_options = _sim_options(friction, joint_noise_std, 0.0)
     options = dict(torque_max=as_positive(torque_max, "torque_max", 12.0),
-                   iterations=_as_count(iterations, "iterations", 1, 100),
-                   steps=_as_count(steps, "steps", 2, MAX_STEPS),
+                   iterations=as_count(iterations, "iterations", 1, 100),
+                   steps=as_count(steps, "steps", 2, MAX_STEPS),
                    threshold=max(1e-5, 6.0 * joint_noise_std),
                    rest=_rest_options(None, 50, 3000, joint_noise_std, 0.0))
     targets_rng, noise_seed = _seeds(seed)

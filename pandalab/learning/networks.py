@@ -21,16 +21,14 @@ learn instead of seven. Three choices of :math:`\hat V`:
   :math:`b`'s homogeneous transform that gives heights, carried outward joint by
   joint, dotted with the body's :math:`m g [c, 1]` (the same prior as the
   kinematic mass factor below, 368 weights at ``width=4``, enough for the true
-  :math:`G` of any such chain). On 1000 friction-free rest samples it reached
-  0.09 % pooled RMS error in 20 s of training (``benchmarks/bench_learning.py``
-  has the current figures), against 0.6 % for ``"potential"``; with that floor
-  it can also show what friction compensation buys (``bench_friction.py``),
-  which the MLP's own fitting error hid.
+  :math:`G` of any such chain). On friction-free rest samples it is several
+  times more accurate than ``"potential"`` (``benchmarks/bench_learning.py``
+  measures both); with that floor it can also show what friction compensation
+  buys (``bench_friction.py``), which the MLP's own fitting error hid.
 * ``"potential"``: :math:`\hat V = \mathrm{MLP}([\sin q, \cos q])`.
 * ``"direct"``: the plain MLP :math:`\hat G = o + s \odot \mathrm{MLP}(\cdot) \in
-  \mathbb{R}^7` with a per-joint offset and scale, not conservative; on 2000
-  noisy samples about four times less accurate than ``"potential"`` (2.0 %
-  against 0.48 %).
+  \mathbb{R}^7` with a per-joint offset and scale, not conservative, and on
+  noisy samples less accurate than ``"potential"``.
 
 Mass matrix (:class:`MassNet`). Symmetric positive definite by construction,
 :math:`\hat M = D\,(\cdot)\,D + \epsilon I` with a factor product inside and
@@ -62,44 +60,35 @@ diagonal spans 0.007 to 2.3 kg m^2). Three factors:
 * ``"dense"``: the original DeLaN, one MLP of all joints for the whole of
   :math:`L`, :math:`\hat M = D L L^\top D + \epsilon I`.
 
-What limits the black-box factors is generalisation, not optimisation (measured
-with 1 % label noise, as in ``benchmarks/bench_learning.py``): trained until
-patience stopped it, ``"chain"`` fitted its 1000 configurations to 2.4 % median
-relative Frobenius error but held-out ones only to 6.4 %. Less capacity (hidden
-(32, 32): 7.9 %), harmonics :math:`\sin 2q, \cos 2q` (10.5 %), a plain Frobenius
-loss (4.6 %, with the wrist's diagonal entries off by 30-100 %), a tall factor
-with 42 rows (4.6 %) or one MLP per body and joint (3.8 %, in 3 min of CPU) did not
-reach 3 %. ``"kinematic"`` generalises as it fits (training and held-out errors
-within 0.1 % of each other). In the benchmark (40 s budget per network on a busy
-machine) it reached 0.7 % from 100 configurations, 0.3 % from 300 and 0.4 % from
-1000 (cut short by the budget; ``"chain"`` 8 %, ``"dense"`` 9 %), and 1.5 % on
-probe-estimated labels (450 configurations, encoder noise 3e-5 rad, labels
-themselves 2.4 % off; ``"chain"`` 13 %), positive definite everywhere; its
-:math:`\hat C \dot q` is off by 1-4 % (median) where ``"chain"``'s is off by
-33-47 %. Least squares on the known kinematics
-(:func:`pandalab.learning.least_squares.fit_mass`) is more accurate still
-(0.05-0.15 % on the same synthetic labels, 0.9 % on the probe labels).
+What limits the black-box factors is generalisation, not optimisation (with 1 %
+label noise, as in ``benchmarks/bench_learning.py``): ``"chain"`` fits its
+training configurations well and held-out ones much worse, and neither less
+capacity, nor harmonics :math:`\sin 2q, \cos 2q`, nor a plain Frobenius loss, a
+taller factor or one MLP per body and joint closes that gap. ``"kinematic"``
+generalises as it fits (its training and held-out errors agree), from a hundred
+configurations up and on probe-estimated labels, is positive definite
+everywhere, and its :math:`\hat C \dot q` is an order of magnitude closer than
+``"chain"``'s. Least squares on the known kinematics
+(:func:`pandalab.learning.least_squares.fit_mass`) is more accurate still. The
+benchmark's figures are in ``benchmarks/results`` and the book's appendix.
 
 Coriolis (:func:`christoffel_from_mass`, :func:`coriolis_from_mass`): the
 Christoffel symbols of the first kind of :math:`\hat M`, from its exact derivative
 (forward-mode differentiation through the network), so
 :math:`\dot{\hat M} - 2\hat C` is skew-symmetric.
 
-Everything is float64. float32 steps about 1.8 times faster here, which within a
-fixed training time bought nothing that matters (0.40 % against 0.48 % gravity
-error at 55 s, for the MLP potential); float64 keeps the derivatives behind :math:`\hat C` exact to
-1e-12 and hands numpy its own precision.
+Everything is float64. float32 would step faster, but within a fixed training time
+it bought no accuracy that matters; float64 keeps the derivatives behind
+:math:`\hat C` exact to 1e-12 and hands numpy its own precision.
 
 These networks are small: more torch threads add overhead without speed, and
 contend with anything else running, so call
 ``torch.set_num_threads(1)`` before training (the library leaves that global alone,
 except for the duration of a :func:`pandalab.task.pick_and_place`, which restores it).
-With the defaults, 2000 gravity samples train in about 21 s on one core; 450
-probe-estimated mass matrices reach 3 % in about 10 s of CPU time and 1.5 % in
-about 20 s, and patience ends training after about 30 s; ``time_budget_s`` caps
-either. Most of the mass network's progress is L-BFGS's: after the 200 Adam epochs
-(6 s) the error is still about 50 %, but Adam's start helps: 50 L-BFGS epochs from
-it reached 0.7 % on 1000 configurations, against 1.2 % from the initial weights.
+Training ends on its epoch counts or on patience; ``time_budget_s`` caps either.
+Most of the mass network's progress is L-BFGS's: after the Adam epochs the error
+is still large, but Adam's start helps, L-BFGS from it ending closer than from
+the initial weights.
 """
 
 from __future__ import annotations
@@ -118,7 +107,7 @@ from torch import Tensor, nn
 from tqdm import tqdm  # text bars: tqdm.auto warns in a kernel without ipywidgets
 
 from pandalab import robot
-from pandalab._checks import as_joint_vector, as_vector
+from pandalab._checks import as_choice, as_joint_vector, as_vector
 from pandalab._lifetime import write_atomic
 from pandalab.dynamics import Q_TOLERANCE
 from pandalab.errors import CheckpointError
@@ -154,12 +143,6 @@ def _check_hidden(hidden) -> tuple[int, ...]:
     return hidden
 
 
-def _check_choice(name: str, value: str, allowed) -> str:
-    if value not in allowed:
-        raise ValueError(f"{name} = {value!r} is not one of {', '.join(map(repr, allowed))}")
-    return value
-
-
 def _check_width(width, minimum: int) -> int:
     if (isinstance(width, bool) or not isinstance(width, (int, float, np.integer))
             or not math.isfinite(width) or int(width) != width or width < minimum):
@@ -182,8 +165,8 @@ def _softplus(x: Tensor) -> Tensor:
 
 
 # Forward-mode derivatives by hand. torch.func.jacfwd gives the same numbers
-# (tests check it) but costs about 5 ms per query in eager mode against 0.3 ms
-# here, and a controller asks for C at every step.  Tangents carry one extra
+# (tests check it) at an order of magnitude more per query in eager mode, and a
+# controller asks for C at every step.  Tangents carry one extra
 # axis of size K (the directions) just before the feature axis.
 def _features_jvp(q: Tensor) -> Tensor:
     """d features / dq_k for every k, shape (B, 7, 14)."""
@@ -327,8 +310,8 @@ class GravityNet(nn.Module):
                  structure: str = "kinematic", width: int = 4):
         super().__init__()
         self.hidden = _check_hidden(hidden)
-        self.activation = _check_choice("activation", activation, _ACTIVATIONS)
-        self.structure = _check_choice("structure", structure, GRAVITY_STRUCTURES)
+        self.activation = as_choice(activation, "activation", _ACTIVATIONS)
+        self.structure = as_choice(structure, "structure", GRAVITY_STRUCTURES)
         self.width = _check_width(width, minimum=4)
         if structure == "kinematic":
             self.chain = _ChainPotential(self.width)
@@ -441,7 +424,7 @@ class _KinematicChain(nn.Module):
         W[:, 0] = eye
         W += 0.3 / math.sqrt(r) * torch.randn(N - 1, 3, r, r, dtype=DTYPE)
         # Row-vector layout: [v, v cos q, v sin q] (1, 3r) @ (3r, r) = (X(q) v)^T, one
-        # matmul per joint (1.7x faster here than mixing three products afterwards).
+        # matmul per joint (fewer calls than mixing three products afterwards).
         self.transforms = nn.Parameter(W.transpose(-1, -2).reshape(N - 1, 3 * r, r).contiguous())
         self.axes = nn.Parameter(torch.randn(N, r, dtype=DTYPE))
         self.inertias = nn.Parameter(torch.randn(N, r, r, dtype=DTYPE) / math.sqrt(N * r))
@@ -540,8 +523,8 @@ class MassNet(nn.Module):
                  structure: str = "kinematic", eps: float = 1e-6, width: int = 6):
         super().__init__()
         self.hidden = _check_hidden(hidden)
-        self.activation = _check_choice("activation", activation, _ACTIVATIONS)
-        self.structure = _check_choice("structure", structure, MASS_STRUCTURES)
+        self.activation = as_choice(activation, "activation", _ACTIVATIONS)
+        self.structure = as_choice(structure, "structure", MASS_STRUCTURES)
         if not (math.isfinite(eps) and eps > 0):
             raise ValueError(f"eps = {eps} is outside (0, inf)")
         self.eps = float(eps)
@@ -913,7 +896,7 @@ def train_gravity(ds: GravityDataset, *, seed: int = 0, hidden=(64, 64),
     ValueError
         ``loss="interval"`` without ``ds.band``, or an argument out of range.
     """
-    _check_choice("loss", loss, ("mse", "interval"))
+    as_choice(loss, "loss", ("mse", "interval"))
     if loss == "interval" and ds.band is None:
         raise ValueError("loss='interval' needs ds.band (the friction half-width), "
                          "but this GravityDataset has band=None")
@@ -1061,6 +1044,14 @@ class LearnedModel:
         net = self._need("mass_net")
         with torch.no_grad():
             return christoffel_from_mass(net, self._q(q))[0].numpy()
+
+    def mass_and_christoffel(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r""":meth:`mass_matrix` and :meth:`christoffel` from one pass through the mass
+        network: shapes (7, 7) and (7, 7, 7)."""
+        net = self._need("mass_net")
+        with torch.no_grad():
+            M, dM = net.mass_and_jacobian(self._q(q))
+            return M[0].numpy(), _christoffel(dM)[0].numpy()
 
     def _mass_and_coriolis(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
         """M-hat and C-hat from one pass through the mass network."""
