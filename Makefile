@@ -204,6 +204,9 @@ browser-test: $(STAMP)
 # lock into a fresh venv took 3 minutes here, so the new venv reuses .venv's
 # third-party packages through a .pth file; the wheel goes in before that file
 # exists, so that pip never sees, let alone uninstalls, .venv's editable pandalab.
+# The .pth adds .venv's site-packages as a site directory, so that its own .pth
+# files run too (Pinocchio's cmeel wheels put their modules on the path that way);
+# the probe below checks that pandalab still comes from the wheel.
 WHEEL_NOTEBOOKS ?= modeling/panda-in-pybullet perception-planning/kinematics-and-ik control/lyapunov-design
 define WHEEL_PROBE
 import pathlib, sys
@@ -229,7 +232,7 @@ wheel-test: $(STAMP)
 	wheel=$$(ls $$tmp/dist/pandalab-*.whl); \
 	$(BIN)/python -m venv --without-pip $$tmp/venv; \
 	$(BIN)/python -m pip --python $$tmp/venv/bin/python install --quiet --no-deps --no-index $$wheel; \
-	$(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))' \
+	$(BIN)/python -c 'import sysconfig; print("import site; site.addsitedir(%r)" % sysconfig.get_path("purelib"))' \
 	  > $$($$tmp/venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')/_pandalab_deps.pth; \
 	$$tmp/venv/bin/python -c 'import os, sys, nbformat as f; nb = f.v4.new_notebook(); \
 	  nb.cells = [f.v4.new_markdown_cell("# Wheel probe"), f.v4.new_code_cell(os.environ["WHEEL_PROBE"])]; \
