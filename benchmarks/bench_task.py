@@ -27,7 +27,8 @@ in this process:
   every period of the runs: median (target <= 100 us) and 99th percentile (target
   <= 300 us), beside the raw ``stepSimulation`` call.
 
-``--configs`` with no names skips the sweep.
+``--configs`` with no names skips the sweep (``--record`` then writes
+``bench_task_speed.json``).
 """
 
 from __future__ import annotations
@@ -187,7 +188,10 @@ def main() -> None:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)
     if args.record:
         name = "bench_task" + ("" if args.mass is None else f"_{args.mass:g}kg".replace(".", "_"))
-        figures["summary"] = [{"config": k, **v} for k, v in summary.items()]
+        if summary:
+            figures["summary"] = [{"config": k, **v} for k, v in summary.items()]
+        else:                         # --configs with no names: the speed section alone
+            name += "_speed"
         record(name, figures,
                options=vars(args), peers={
                    "true": "the same pipeline on the true arm model",

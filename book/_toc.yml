@@ -49,6 +49,8 @@ parts:
           - file: appendix/api/learning-data
           - file: appendix/api/learning-experiments
           - file: appendix/api/learning-networks
+          - file: appendix/api/learning-training
+          - file: appendix/api/learning-checkpoints
           - file: appendix/api/learning-least-squares
           - file: appendix/api/learning-pretrained
           - file: appendix/api/perception

@@ -116,6 +116,38 @@ class Bounds:
         return as_joint_vector(x, name, self.lower, self.upper, self.unit, self.tol)
 
 
+class StateBounds:
+    """The fast path of a query that takes a joint vector and rate vectors.
+
+    ``StateBounds(joints)(q, *rates)`` is True when ``q`` and every rate are float64
+    arrays of shape (n,), ``q`` within ``joints`` and every rate entry within
+    +-:data:`RATE_BOUND`, all compared as Python floats (numpy's per-call overhead
+    is most of the cost at n = 7). False means "take the slow path": validate each
+    argument on its own, for the error that names it.
+    """
+
+    def __init__(self, joints: Bounds):
+        self._joints = joints
+        self._shape = (joints._n,)
+
+    def __call__(self, q, *rates) -> bool:
+        shape = self._shape
+        for x in rates:
+            if type(x) is not np.ndarray or x.shape != shape or x.dtype is not _FLOAT64:
+                return False
+            values = x.tolist()
+            # A finite sum means finite entries (or an overflow, which the slow path
+            # decides); then min and max are exact.
+            if not (math.isfinite(sum(values)) and -RATE_BOUND <= min(values)
+                    and max(values) <= RATE_BOUND):
+                return False
+        if type(q) is not np.ndarray or q.shape != shape or q.dtype is not _FLOAT64:
+            return False
+        values = q.tolist()
+        return (all(map(operator.le, self._joints._low, values))
+                and all(map(operator.le, values, self._joints._high)))
+
+
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:
     """Return ``n`` as an int in [minimum, maximum] or raise ValueError (bools are refused)."""
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < minimum:

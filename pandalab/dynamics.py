@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from pandalab import rigid_body, robot
-from pandalab._checks import RATE_BOUND, Bounds, as_bounded_vector, as_positive
+from pandalab._checks import RATE_BOUND, Bounds, StateBounds, as_bounded_vector, as_positive
 from pandalab.errors import SimulationClosedError
 
 N = robot.N_JOINTS
@@ -43,11 +43,22 @@ constraints; the model's geometry stays valid there."""
 
 _JOINT_ANGLES = Bounds(robot.joint_limits().q_min, robot.joint_limits().q_max, "rad",
                        tol=Q_TOLERANCE)
+_VALID_STATE = StateBounds(_JOINT_ANGLES)    # the loop's fast path for q and its rates
+_REFERENCE = ("dq", "dq_r", "ddq_r")         # the names of the adaptive law's rates
 
 
 def _rate(x, name: str) -> np.ndarray:
     """A velocity, acceleration or torque (7,), each entry within +-RATE_BOUND."""
     return as_bounded_vector(x, name, N, RATE_BOUND)
+
+
+def _state(names: tuple[str, ...], q, *rates) -> tuple[np.ndarray, ...]:
+    """``(q, *rates)`` validated: all in one pass when they are valid float64 arrays
+    (the control loop's case), else each on its own, for the error that names it."""
+    if _VALID_STATE(q, *rates):
+        return (q, *rates)
+    return (_JOINT_ANGLES(q, "q"), *(_rate(x, name) for x, name in zip(rates, names,
+                                                                       strict=True)))
 
 
 class PointMassPayload:
@@ -83,8 +94,7 @@ class PointMassPayload:
         polarisation as in :meth:`PandaModel.reference_torque`. Parameters as there;
         returns shape (7,).
         """
-        q, dq = _JOINT_ANGLES(q, "q"), _rate(dq, "dq")
-        return self._regressor(q, dq, _rate(dq_r, "dq_r"), _rate(ddq_r, "ddq_r"))
+        return self._regressor(*_state(_REFERENCE, q, dq, dq_r, ddq_r))
 
     def _regressor(self, q, dq, dq_r, ddq_r) -> np.ndarray:
         zero = np.zeros(N)
@@ -95,8 +105,7 @@ class PointMassPayload:
     def dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r""":math:`M_1 = J_p^\top J_p` [kg m^2/kg] and :math:`b_1 = J_p^\top(\dot J_p
         \dot q - g)` [N m/kg], shapes (7, 7) and (7,)."""
-        q, dq = _JOINT_ANGLES(q, "q"), _rate(dq, "dq")
-        return self._dynamics(q, dq)
+        return self._dynamics(*_state(("dq",), q, dq))
 
     def _dynamics(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
         return (pin.crba(self._unit, self._unit_data, q),
@@ -159,9 +168,16 @@ class PandaModel:
 
     # -- boundary -----------------------------------------------------------
     def _q(self, q) -> np.ndarray:
+        self._check_open()
+        return _JOINT_ANGLES(q, "q")
+
+    def _state(self, names: tuple[str, ...], q, *rates) -> tuple[np.ndarray, ...]:
+        self._check_open()
+        return _state(names, q, *rates)
+
+    def _check_open(self) -> None:
         if not self._open:
             raise SimulationClosedError("this PandaModel is closed; create a new one")
-        return _JOINT_ANGLES(q, "q")
 
     # -- queries ------------------------------------------------------------
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -187,7 +203,7 @@ class PandaModel:
 
     def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Velocity torque :math:`c = C(q, \dot q)\dot q` [N m], shape (7,): one query."""
-        q, dq = self._q(q), _rate(dq, "dq")
+        q, dq = self._state(("dq",), q, dq)
         return pin.rnea(self._free, self._free_data, q, dq, np.zeros(N))
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
@@ -207,11 +223,10 @@ class PandaModel:
         The Christoffel choice: :math:`\dot M - 2C` is skew-symmetric and
         :math:`C \dot q` equals the velocity terms of the inverse dynamics.
         """
-        q, dq = self._q(q), _rate(dq, "dq")
-        return pin.computeCoriolisMatrix(self._arm, self._arm_data, q, dq)
+        return pin.computeCoriolisMatrix(self._arm, self._arm_data, *self._state(("dq",), q, dq))
 
     def _checked_reference(self, q, dq, dq_r, ddq_r):
-        return self._q(q), _rate(dq, "dq"), _rate(dq_r, "dq_r"), _rate(ddq_r, "ddq_r")
+        return self._state(_REFERENCE, q, dq, dq_r, ddq_r)
 
     def reference_torque(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                          ddq_r: np.ndarray) -> np.ndarray:
@@ -287,20 +302,18 @@ class PandaModel:
         b_1 : ndarray, shape (7,)
             [N m/kg].
         """
-        return self.payload._dynamics(self._q(q), _rate(dq, "dq"))
+        return self.payload._dynamics(*self._state(("dq",), q, dq))
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
-        q, dq, ddq = self._q(q), _rate(dq, "dq"), _rate(ddq, "ddq")
-        return pin.rnea(self._arm, self._arm_data, q, dq, ddq)
+        return pin.rnea(self._arm, self._arm_data, *self._state(("dq", "ddq"), q, dq, ddq))
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         r"""Acceleration under a torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2].
 
         Featherstone's articulated-body algorithm: :math:`O(n)`, no matrix inverted.
         """
-        q, dq, tau = self._q(q), _rate(dq, "dq"), _rate(tau, "tau")
-        return pin.aba(self._arm, self._arm_data, q, dq, tau)
+        return pin.aba(self._arm, self._arm_data, *self._state(("dq", "tau"), q, dq, tau))
 
 
 def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq: np.ndarray,
@@ -328,7 +341,7 @@ def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq:
     ndarray, shape (7,)
         [rad/s^2].
     """
-    q, dq, tau = _JOINT_ANGLES(q, "q"), _rate(dq, "dq"), _rate(tau, "tau")
+    q, dq, tau = _state(("dq", "tau"), q, dq, tau)
     m = as_positive(payload_mass, "payload_mass", allow_zero=True)
     M, bias = model.mass_matrix(q), model.inverse_dynamics(q, dq, np.zeros(N))
     if m > 0:

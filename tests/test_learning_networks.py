@@ -552,3 +552,14 @@ def test_learned_reference_torque_is_m_ddq_r_plus_c_dq_r_plus_g(rng):
     expected = (model.mass_matrix(q) @ ddq_r + model.coriolis(q, dq) @ dq_r
                 + model.gravity(q))
     np.testing.assert_allclose(model.reference_torque(q, dq, dq_r, ddq_r), expected, atol=1e-12)
+
+
+def test_training_and_checkpoints_moved_and_their_old_names_still_import():
+    from pandalab.learning import checkpoints, training
+
+    for name in ("TrainingReport", "interval_loss", "train_gravity", "train_mass"):
+        assert getattr(nw, name) is getattr(training, name)
+    for name in ("CHECKPOINT_VERSION", "save_checkpoint", "load_checkpoint"):
+        assert getattr(nw, name) == getattr(checkpoints, name)
+    with pytest.raises(AttributeError, match="no attribute 'train_everything'"):
+        _ = nw.train_everything

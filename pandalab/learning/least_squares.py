@@ -359,7 +359,7 @@ def fit_mass(ds: MassDataset, rcond: float = 1e-8) -> MassLS:
               \left(\frac{M_{n,ij} - Y_M(q_n)_{ij}\,\pi}{D_i D_j}\right)^2,
               \qquad D_j = \sqrt{\overline{M_{jj}}}
 
-    The weights are those of :func:`~pandalab.learning.networks.train_mass`, so
+    The weights are those of :func:`~pandalab.learning.training.train_mass`, so
     that both fit the same loss: unweighted, the shoulder's entries (up to 2 kg
     m^2) would drown the wrist's (0.007 kg m^2). Each symmetric pair counts once.
 

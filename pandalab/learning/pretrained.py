@@ -26,7 +26,7 @@ import numpy as np
 from pandalab import dynamics
 from pandalab._lifetime import write_atomic
 from pandalab.errors import CheckpointError
-from pandalab.learning import experiments, networks
+from pandalab.learning import checkpoints, experiments, networks, training
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "learned"
 """Where the shipped checkpoints live."""
@@ -47,7 +47,7 @@ def load(directory: os.PathLike | str = DATA_DIR) -> networks.LearnedModel:
         path = directory / name
         if not path.is_file():
             raise CheckpointError(path, "a checkpoint", "no file: run `python -m pandalab train`")
-        nets.append(networks.load_checkpoint(path, cls))
+        nets.append(checkpoints.load_checkpoint(path, cls))
     return networks.LearnedModel(gravity_net=nets[0], mass_net=nets[1])
 
 
@@ -114,11 +114,11 @@ def train(directory: os.PathLike | str = DATA_DIR, *, seed: int = 0, n_gravity: 
                                          compensation="coulomb", progress=progress)
     collect_s = time.perf_counter() - start
     start = time.perf_counter()
-    gravity_net, _ = networks.train_gravity(gravity_data, seed=seed, progress=progress)
-    mass_net, _ = networks.train_mass(mass_data, seed=seed, progress=progress)
+    gravity_net, _ = training.train_gravity(gravity_data, seed=seed, progress=progress)
+    mass_net, _ = training.train_mass(mass_data, seed=seed, progress=progress)
     train_s = time.perf_counter() - start
-    networks.save_checkpoint(directory / GRAVITY_FILE, gravity_net)
-    networks.save_checkpoint(directory / MASS_FILE, mass_net)
+    checkpoints.save_checkpoint(directory / GRAVITY_FILE, gravity_net)
+    checkpoints.save_checkpoint(directory / MASS_FILE, mass_net)
     summary = {
         "seed": seed, "n_gravity": len(gravity_data), "n_mass": len(mass_data),
         "collect_s": round(collect_s, 1), "train_s": round(train_s, 1),
