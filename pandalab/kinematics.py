@@ -357,7 +357,8 @@ def rotation_vector(R) -> np.ndarray:
     Parameters
     ----------
     R : array_like, shape (3, 3)
-        Rotation matrix.
+        Rotation matrix: finite, orthonormal and of determinant +1 to 1e-6, or
+        ValueError.
 
     Returns
     -------
@@ -372,6 +373,10 @@ def rotation_vector(R) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"R must have shape (3, 3), got {R.shape}")
+    if not np.isfinite(R).all():
+        i, j = np.argwhere(~np.isfinite(R))[0]
+        raise ValueError(f"R[{i}, {j}] = {R[i, j]} is not finite")
+    _check_rotation(R, "R")
     return _rotation_vector(R)
 
 
@@ -452,10 +457,11 @@ def quat_xyzw_to_matrix(quat) -> np.ndarray:
            [ 0.,  0.,  1.]])
     """
     quat = as_vector(quat, "quat", 4)
-    norm = np.linalg.norm(quat)
-    if norm < 1e-6:
+    largest = np.abs(quat).max()
+    if largest < 1e-6:
         raise ValueError(f"quat = {quat} has (near) zero norm")
-    x, y, z, w = quat / norm
+    quat = quat / largest            # the same rotation, and a norm that cannot overflow
+    x, y, z, w = quat / np.linalg.norm(quat)
     v = np.array([x, y, z])
     skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * skew
@@ -506,15 +512,20 @@ def check_pose(T, name: str = "T") -> np.ndarray:
         raise ValueError(f"{name}[{i}, {j}] = {T[i, j]} is not finite")
     if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > _POSE_TOL:
         raise ValueError(f"{name} must have the last row [0, 0, 0, 1], got {T[3]}")
-    R = T[:3, :3]
-    deviation = np.abs(R.T @ R - np.eye(3)).max()
-    if deviation > _POSE_TOL:
-        raise ValueError(f"{name}[:3, :3] is not orthonormal: max |R^T R - I| = "
+    _check_rotation(T[:3, :3], f"{name}[:3, :3]")
+    return T
+
+
+def _check_rotation(R: np.ndarray, name: str) -> None:
+    """ValueError unless the finite (3, 3) ``R`` is orthonormal with determinant +1, to 1e-6."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge R: inf or NaN, refused
+        deviation = np.abs(R.T @ R - np.eye(3)).max()
+    if not deviation <= _POSE_TOL:
+        raise ValueError(f"{name} is not orthonormal: max |R^T R - I| = "
                          f"{deviation:.2e} > {_POSE_TOL:.0e}")
     det = np.linalg.det(R)
     if abs(det - 1.0) > _POSE_TOL:
-        raise ValueError(f"{name}[:3, :3] has determinant {det:.6f}, expected +1 (a reflection)")
-    return T
+        raise ValueError(f"{name} has determinant {det:.6f}, expected +1 (a reflection)")
 
 
 def _energy(e: np.ndarray) -> float:

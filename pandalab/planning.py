@@ -105,7 +105,8 @@ def _check_count(length: float, resolution: float) -> int:
 def _segment_free(q_a: np.ndarray, q_b: np.ndarray, is_free: IsFree, resolution: float,
                   include_start: bool) -> bool:
     delta = q_b - q_a
-    n = _check_count(float(np.linalg.norm(delta)), resolution)
+    with np.errstate(over="ignore"):      # an overflow is refused by _check_count
+        n = _check_count(float(np.linalg.norm(delta)), resolution)
     Q = q_a + np.outer(_bisection_fractions(n, include_start), delta)
     Q[int(include_start)] = q_b   # the end exactly, not q_a + (q_b - q_a)
     for q in Q:
@@ -452,7 +453,8 @@ def path_length(path: Sequence) -> float:
     6.0
     """
     Q = _as_path(path)
-    length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
+    with np.errstate(over="ignore"):      # an overflow is refused just below, by name
+        length = float(np.sum(np.linalg.norm(np.diff(Q, axis=0), axis=1)))
     return float(check_finite_result(length, "the path length", "path entries"))
 
 

@@ -136,12 +136,8 @@ def test_ik_returns_a_configuration_or_raises(T, q0, rng, tol, restarts):
 @given(R=arrays(np.float64, st.sampled_from([(3, 3), (3, 3), (4, 4)]), elements=FLOATS),
        quat=vectors(4), T_a=poses(), T_b=poses())
 def test_pose_helpers(R, quat, T_a, T_b):
-    # rotation_vector on an arbitrary 3x3 documents no check of orthonormality: it must
-    # still not crash; its value is only meaningful for rotations.
-    try:
-        kinematics.rotation_vector(R)
-    except ValueError as error:
-        assert "R" in str(error)
+    # rotation_vector refuses anything but a rotation, naming R; a rotation's vector is finite.
+    outcome(lambda: kinematics.rotation_vector(R), ("R",))
     outcome(lambda: kinematics.quat_xyzw_to_matrix(quat), ("quat",))
     outcome(lambda: kinematics.check_pose(T_a, "T_a"), ("T_a",))
 
