@@ -21,6 +21,9 @@ segment, reversed) and carries it back over the wall to the start above
     time and in wall-clock time) beside the model's share done bare: the six
     Pinocchio inverse-dynamics calls an adaptive step makes, without input checks.
     On two shared cores the wall clock also counts the time spent waiting for a core.
+    Then the learned model's refresh in ``control.CachedModel`` (M-hat, Gamma-hat and
+    G-hat at a new configuration): LearnedModel's numpy evaluation against the same
+    terms through the networks' torch methods.
 
 Gains: the adaptive law runs with the inertia-scaled damping K_D(q) = 30/s * M-hat(q)
 (the class default since 93fbc75; passed explicitly here, as is gamma, so the
@@ -39,6 +42,7 @@ Threads: torch runs on one (two shared cores).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -195,6 +199,27 @@ def learned_model(directory: str | None) -> tuple[networks.LearnedModel, str]:
                 "untrained, default size (no checkpoints)")
 
 
+def refresh_costs(traj, learned, number: int, repeat: int) -> dict[str, float]:
+    """Median CPU time [us] of one CachedModel refresh, numpy and torch, along the path."""
+    qs = traj.sample_many(np.linspace(0.2, traj.duration - 0.2, 64))[0]
+    arrays = itertools.cycle(list(qs))
+    tensors = itertools.cycle([torch.as_tensor(q, dtype=networks.DTYPE)[None] for q in qs])
+
+    def numpy_refresh():
+        q = next(arrays)
+        return learned.mass_and_christoffel(q), learned.gravity(q)
+
+    def torch_refresh():   # what LearnedModel ran before its numpy path
+        q = next(tensors)
+        with torch.no_grad():
+            M, dM = learned.mass_net.mass_and_jacobian(q)
+            return (M[0].numpy(), networks._christoffel(dM)[0].numpy(),
+                    learned.gravity_net(q)[0].numpy())
+    numpy_refresh(), torch_refresh()   # warm up
+    cpu, _ = interleaved_us([numpy_refresh, torch_refresh], number, repeat)
+    return {"numpy": float(np.median(cpu[:, 0])), "torch": float(np.median(cpu[:, 1]))}
+
+
 def step_costs(traj, model, number: int, repeat: int,
                learned_dir: str | None = None) -> list[tuple[str, float, float, float]]:
     t = np.linspace(0.2, traj.duration - 0.2, 64)
@@ -297,6 +322,12 @@ def main() -> None:
             print(f"  {name:72s} {med:8.1f} ({p10:7.1f}) {wall:8.1f} {med / peer:10.2f}x")
         figures["step_us"] = {name: {"cpu_median": med, "cpu_p10": p10, "wall_median": wall}
                               for name, med, p10, wall in costs}
+        learned, learned_name = learned_model(args.learned)
+        refresh = refresh_costs(traj, learned, args.number, args.repeat)
+        print(f"  CachedModel refresh, LearnedModel ({learned_name}), CPU median: numpy "
+              f"{refresh['numpy']:.1f} us, torch {refresh['torch']:.1f} us; torch / numpy: "
+              f"{refresh['torch'] / refresh['numpy']:.1f}x")
+        figures["refresh_us"] = refresh
     print(f"\nbenchmark ran in {time.perf_counter() - start:.0f} s")
     if args.json:
         with open(args.json, "w") as f:

@@ -51,6 +51,7 @@ parts:
           - file: appendix/api/learning-networks
           - file: appendix/api/learning-training
           - file: appendix/api/learning-checkpoints
+          - file: appendix/api/learning-inference
           - file: appendix/api/learning-least-squares
           - file: appendix/api/learning-pretrained
           - file: appendix/api/perception
@@ -60,6 +61,7 @@ parts:
           - file: appendix/api/trajectory
           - file: appendix/api/control
           - file: appendix/api/loop
+          - file: appendix/api/skills
           - file: appendix/api/task
           - file: appendix/api/viz
           - file: appendix/api/style

@@ -434,9 +434,9 @@ class AdaptiveController:
 class CachedModel:
     r"""A slow model evaluated only when the arm has moved: the learned networks in a 1 kHz loop.
 
-    A query of the learned networks costs more than a control period
-    (``benchmarks/bench_control.py`` times it).
-    The arm moves at most about 2 mrad in a period, so :math:`\hat M(q)`, the
+    Without it the loop would query the learned networks (:math:`\hat M`, its
+    derivative and :math:`\hat G`) every period (``benchmarks/bench_control.py``
+    times a query). The arm moves at most about 2 mrad in a period, so :math:`\hat M(q)`, the
     Christoffel symbols :math:`\hat\Gamma(q)` and :math:`\hat G(q)` are recomputed
     only when ``q`` is more than ``tolerance`` from where they were last
     evaluated; in between, the velocity terms are formed from the cached symbols,

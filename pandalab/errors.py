@@ -39,6 +39,15 @@ class PlanningError(PandalabError):
         self.closest = closest
 
 
+class TaskAbortedError(PandalabError):
+    """A motion skill or a phase of the task could not go on; ``reason`` says why
+    (e.g. "grasp failed: the fingers closed to 2 mm, narrower than the 40 mm object")."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
 class CheckpointError(PandalabError, ValueError):
     """A checkpoint file could not be used; says which file, what was expected and found.
 

@@ -287,7 +287,9 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
 
 
 def _stack(recorded: list | None) -> np.ndarray | None:
-    return None if recorded is None else np.array(recorded).reshape(len(recorded), -1)
+    if recorded is None:
+        return None
+    return np.array(recorded).reshape(len(recorded), -1) if recorded else np.empty((0, 0))
 
 
 def _truncated(log: RunLog, k: int, stopped: str) -> RunLog:

@@ -18,6 +18,11 @@ dry friction in every joint. The pipeline knows the scene's fixed parts (table,
 wall, goal) and the object's size and colour; it never reads the object's true
 position or mass, which only grade the result at the end.
 
+A run is a script of the phases in :data:`PHASES` written in the arm's motion
+skills (:class:`pandalab.skills.Skills`: ik, plan, move, straight, hold, grasp,
+release), with its grasp and place poses from :func:`keyframes`, a pure function
+of the object's estimate; the phase timings and the log are kept apart from both.
+
 Failures end in the result, with a reason: the object not found, no plan, a grasp
 that closed on nothing, a mass estimate above the rated payload (the object is
 put back down), the object lost on the way, tracking lost (with the phase, and
@@ -33,21 +38,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pandalab import (
-    collision,
-    control,
-    kinematics,
-    loop,
-    perception,
-    planning,
-    robot,
-    trajectory,
-)
+from pandalab import collision, control, kinematics, loop, perception, robot
+from pandalab import planning as planning  # the skills' planner, as task.planning
 from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel
-from pandalab.errors import IKError, PlanningError
+from pandalab.errors import TaskAbortedError
 from pandalab.estimation import JointFilter, LandmarkFilter
 from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
+from pandalab.skills import Skills
 
 OBJECT_REGION_X = (0.40, 0.60)
 """Where the object may stand, x [m]."""
@@ -98,8 +96,6 @@ IK_ATTEMPTS = 10
 PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "release",
           "retreat")
 """The phases of a pick and place, in order."""
-
-_FINGER_TOLERANCE = 0.004   # a finger closer than this inside the box's half width: empty
 
 
 @dataclass(frozen=True)
@@ -284,10 +280,6 @@ class PickPlaceResult:
                 f"{self.sim_time_s:.1f} s simulated in {self.wall_time_s:.1f} s")
 
 
-class _AbortError(Exception):
-    """Internal: ends the run; its message becomes ``PickPlaceResult.reason``."""
-
-
 def hand_down(position) -> np.ndarray:
     """Grasp pose at ``position`` [m] with the hand pointing down, fingers along y."""
     T = np.eye(4)
@@ -350,11 +342,11 @@ def keyframes(object_centre) -> Keyframes:
 
 
 class _PickAndPlace:
-    """One run: the world, the robot's software, and the log they write."""
+    """One run: the world, the robot's software and its skills, and the phase script."""
 
     def __init__(self, object_xy: np.ndarray, object_mass: float, seed: int,
                  options: TaskOptions, progress: Callable[[str], None] | None):
-        self.options, self.seed, self.progress = options, seed, progress
+        self.options = options
         camera = CameraConfig(depth_noise_std=options.depth_noise_std,
                               rgb_noise_std=options.rgb_noise_std)
         friction = None if options.friction == "none" else options.friction
@@ -378,14 +370,14 @@ class _PickAndPlace:
             gate=OUTLIER_GATE, model=self.model, coulomb=self.controller.coulomb)
         self.checker = collision.CollisionChecker()
         self.checker.add_box(WALL_CENTRE, WALL_SIZE)
-        self.rng = np.random.default_rng(seed)
-        self.logs: list[tuple[int, loop.RunLog]] = []
-        self.phases = {name: PhaseTiming() for name in PHASES}
-        self.phase = 0
-        self._phase_start: float | None = None
+        self.skills = Skills(self.sim, self.controller, self.joint_filter, self.checker,
+                             np.random.default_rng(seed), record=self._record,
+                             speed=options.speed, planning_attempts=options.planning_attempts,
+                             ik_attempts=IK_ATTEMPTS, max_error=MAX_TRACKING_ERROR,
+                             grip_check_period=GRIP_CHECK_PERIOD)
+        self.clock = _PhaseClock(progress)
         self.object_estimate: np.ndarray | None = None
         self.found_at: tuple[int, int] | None = None
-        self._holding = False     # from a grasp that closed on the box until the release
         self.mass_estimate = 0.0
 
     def close(self) -> None:
@@ -394,120 +386,39 @@ class _PickAndPlace:
         if isinstance(self.model, PandaModel):
             self.model.close()
 
-    # -- motion ---------------------------------------------------------------
-    def _enter(self, phase: str) -> None:
-        self._close_phase()
-        self.phase = PHASES.index(phase)
-        if self.progress is not None:
-            self.progress(phase)
-
-    def _close_phase(self) -> None:
-        """Charge the wall-clock time since the last phase change to that phase."""
-        now = time.perf_counter()
-        if self._phase_start is not None:    # None before the first phase (the set-up)
-            self.phases[PHASES[self.phase]].wall_s += now - self._phase_start
-        self._phase_start = now
-
-    def _follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
-        """Track ``traj``, then hold its end for ``hold`` seconds.
-
-        While the object is held, the motion runs in pieces of
-        :data:`GRIP_CHECK_PERIOD` with the grip checked after each.
-        """
-        dt = self.sim.dt
-        steps = int(round((traj.duration + hold) / dt))
-        piece = steps if not self._holding else int(round(GRIP_CHECK_PERIOD / dt))
-        for first in range(0, steps, piece):
-            self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt)
-            if self._holding:
-                self._check_held()
-
-    def _run(self, traj, duration: float) -> None:
-        log = loop.run(self.sim, self.controller, traj, duration=duration,
-                          joint_filter=self.joint_filter, record=self._record,
-                          max_error=MAX_TRACKING_ERROR)
-        if len(log.t):
-            self.phases[PHASES[self.phase]].sim_s += log.t[-1] + self.sim.dt
-            self.logs.append((self.phase, log))
-        if log.stopped:    # its t is the simulator's clock: time since the run began
-            raise _AbortError(f"{log.stopped}, in the {PHASES[self.phase]} phase (the motors "
-                              "saturated or the arm hit something)")
-
     def _record(self) -> np.ndarray:
+        """The truth kept each period for the replay: the object's pose, the fingers."""
         position, quaternion = self.sim.object_pose(self.box)
         return np.r_[position, quaternion, self.sim.fingers]
 
-    def _hold(self, duration: float) -> None:
-        q = self._q_reference()
-        self._follow(trajectory.time_parameterize([q, q]), hold=duration)
+    def _enter(self, phase: str) -> None:
+        self.clock.enter(phase)
+        self.skills.phase = phase
 
-    def _q_reference(self) -> np.ndarray:
-        """Where the last trajectory ended (the reference, not the noisy estimate)."""
-        return self.logs[-1][1].q_d[-1] if self.logs else self.joint_filter.q
-
-    def _move(self, path, speed: float | None = None) -> None:
-        self._follow(trajectory.time_parameterize(path, scale=speed or self.options.speed))
-
-    def _plan(self, q_goal: np.ndarray, what: str) -> list[np.ndarray]:
-        q_start = self._q_reference()
-        reasons = []
-        for _ in range(self.options.planning_attempts):
-            try:
-                path = planning.rrt_connect(q_start, q_goal, self.checker.is_free, rng=self.rng,
-                                            time_budget_s=10.0)
-                return planning.shortcut(path, self.checker.is_free, rng=self.rng)
-            except PlanningError as error:
-                reasons.append(error.reason)
-        raise _AbortError(f"no collision-free path {what} after "
-                         f"{self.options.planning_attempts} attempts ({', '.join(reasons)})")
-
-    def _ik(self, T: np.ndarray, what: str, frame: str = "grasp") -> np.ndarray:
-        """A collision-free IK solution near the current reference (restarts if needed)."""
-        q0, residual = self._q_reference(), None
-        for _ in range(IK_ATTEMPTS):
-            try:
-                q = kinematics.ik(T, q0, frame=frame, rng=self.rng, posture=q0)
-            except IKError as error:
-                residual = error.residual
-            else:
-                if self.checker.is_free(q):
-                    return q
-            # Another elbow position: joints 1 and 3 swing it about the shoulder-wrist line.
-            q0 = robot.Q_READY.copy()
-            q0[[0, 2]] += self.rng.uniform(-0.8, 0.8, 2)
-        found = ("only solutions in collision" if residual is None
-                 else f"residual {residual:.1e}")
-        raise _AbortError(f"no collision-free inverse kinematics solution {what} ({found})")
-
-    def _straight(self, T: np.ndarray, speed: float = 0.2) -> None:
-        """Move the grasp point on a straight line to ``T`` (approach, lift, place)."""
-        try:
-            path = trajectory.cartesian_segment(self._q_reference(), T)
-        except IKError as error:
-            raise _AbortError(f"the straight-line motion has no IK solution ({error})") from error
-        self._move(path, speed)
-
-    # -- phases ---------------------------------------------------------------
+    # -- the phases ------------------------------------------------------------
     def search(self) -> None:
+        """Visit the search views until one sees the object: :attr:`object_estimate`."""
         self._enter("search")
         for round_ in range(1, SEARCH_ROUNDS + 1):
             for number, view in enumerate(SEARCH_VIEWS, start=1):
-                q_view = self._ik(hand_down(view), "for a search view", frame="camera")
-                self._move(self._plan(q_view, "to a search view"))
+                q_view = self.skills.ik(hand_down(view), "for a search view", frame="camera")
+                self.skills.move(self.skills.plan(q_view, "to a search view"))
                 if self._look_around(q_view):
                     self.found_at = (round_, number)
                     return
-        raise _AbortError(f"object not found: no detection from {len(SEARCH_VIEWS)} search "
-                          f"views, {SEARCH_ROUNDS} times each")
+        raise TaskAbortedError(f"object not found: no detection from {len(SEARCH_VIEWS)} search "
+                               f"views, {SEARCH_ROUNDS} times each")
 
     def _look_around(self, q_view: np.ndarray) -> bool:
+        """Look from the :data:`LOOK_AROUND` poses about ``q_view``, fusing what is seen
+        into :attr:`object_estimate`; False when the first look sees nothing."""
         landmark = None
         for offset in LOOK_AROUND:
             q = q_view.copy()
             q[:2] += offset
-            if not np.allclose(q, self._q_reference()):
-                self._move([self._q_reference(), q])
-            self._hold(0.1)
+            if not np.allclose(q, self.skills.q_reference):
+                self.skills.move([self.skills.q_reference, q])
+            self.skills.hold(0.1)
             image = self.sim.camera_image()
             detection = None if image is None else perception.detect(
                 image, OBJECT_COLOUR, nearest_face=TOP_FACE_BAND)
@@ -528,53 +439,44 @@ class _PickAndPlace:
         return True
 
     def pick(self) -> None:
+        """Plan to the object, approach, grasp and lift it: :attr:`mass_estimate`."""
         poses = keyframes(self.object_estimate)
         self._enter("plan")
         self.checker.fingers = robot.FINGER_OPENING_MAX
-        q_pre = self._ik(poses.pre_grasp, "above the object")
-        path = self._plan(q_pre, "to the object")
+        path = self.skills.plan(self.skills.ik(poses.pre_grasp, "above the object"),
+                                "to the object")
         self._enter("approach")
-        self._move(path)
-        self._straight(poses.grasp)
+        self.skills.move(path)
+        self.skills.straight(poses.grasp)
         self._enter("grasp")
-        self.sim.close_gripper()
-        self._hold(0.4)
-        if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:
-            raise _AbortError(f"grasp failed: the fingers closed to {2e3 * self.sim.fingers:.0f}"
-                              f" mm, narrower than the {1e3 * OBJECT_SIZE[1]:.0f} mm object")
+        self.skills.grasp(OBJECT_SIZE[1])
         self.controller.adapt = self.options.adaptive
-        self._holding = True
         self._enter("lift")
-        self._straight(poses.pre_grasp)
-        self._hold(0.2)
+        self.skills.straight(poses.pre_grasp)
+        self.skills.hold(0.2)
         self.mass_estimate = self.controller.m_hat
         if self.mass_estimate > self.options.rated_payload:
             self._put_back(poses.grasp)
 
     def _put_back(self, T_grasp: np.ndarray) -> None:
+        """Set the object down at ``T_grasp``, let go, back off; then end the run."""
         estimate = self.mass_estimate
-        self._straight(T_grasp @ _lift(0.003))
-        self._let_go()
-        raise _AbortError(f"the object is too heavy: estimated {estimate:.2f} kg, above the "
-                         f"rated payload of {self.options.rated_payload:.1f} kg; put back down")
-
-    def _let_go(self) -> None:
-        self._release()
-        self._straight(hand_down(kinematics.fk(self._q_reference())[:3, 3] + [0, 0, CLEARANCE]))
+        self.skills.straight(T_grasp @ _lift(0.003))
+        self.skills.release()
+        self.skills.straight(hand_down(kinematics.fk(self.skills.q_reference)[:3, 3]
+                                       + [0, 0, CLEARANCE]))
+        raise TaskAbortedError(f"the object is too heavy: estimated {estimate:.2f} kg, above "
+                               f"the rated payload of {self.options.rated_payload:.1f} kg; "
+                               "put back down")
 
     def place(self) -> None:
+        """Carry the object around the wall, put it down at the goal, let go, back off."""
         self._enter("transfer")
-        T_hand = kinematics.fk(self._q_reference(), "hand")
-        box_id = self.checker.add_box(self.object_estimate + [0, 0, CLEARANCE], OBJECT_SIZE)
-        T_box = np.eye(4)
-        T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
-        self.checker.fingers = OBJECT_SIZE[1] / 2
-        self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
+        self._carry_in_the_map()
         poses = keyframes(self.object_estimate)
-        q_pre = self._ik(poses.pre_place, "above the goal")
-        path = self._plan(q_pre, "to the goal")
+        path = self.skills.plan(self.skills.ik(poses.pre_place, "above the goal"), "to the goal")
         self.controller.restart_average()
-        self._move(path)
+        self.skills.move(path)
         # The estimate above the goal, before the table takes any of the weight
         # (contact forces are not payload, so the adaptation stops here): the mean
         # over the carry, which the placement then uses too.
@@ -582,75 +484,93 @@ class _PickAndPlace:
         self.controller.m_hat = self.mass_estimate
         self.controller.adapt = False
         self._enter("place")
-        self._straight(poses.place)
-        self._hold(0.2)
+        self.skills.straight(poses.place)
+        self.skills.hold(0.2)
         self._enter("release")
-        self._release()
+        self.skills.release()
         self._enter("retreat")
-        self._straight(poses.pre_place)
+        self.skills.straight(poses.pre_place)
 
-    def _release(self) -> None:
-        """Open the hand; from that instant the model carries no payload (keeping the
-        estimate would push the emptied hand up: 0.15 rad at 3 kg)."""
-        self.controller.adapt = False
-        self.controller.m_hat = 0.0
-        self._holding = False
-        self.sim.open_gripper()
-        self._hold(0.3)
-
-    def _check_held(self) -> None:
-        """The hand has no touch sensor: fingers closed past the box mean it is gone."""
-        if self.sim.fingers < OBJECT_SIZE[1] / 2 - _FINGER_TOLERANCE:
-            raise _AbortError(f"the object slipped out of the grasp in the "
-                              f"{PHASES[self.phase]} phase (noticed at t = {self.sim.t:.2f} s: "
-                              f"the fingers {2e3 * self.sim.fingers:.0f} mm apart)")
-
-    # -- the record ------------------------------------------------------------
-    def result(self, reason: str | None, wall_s: float) -> PickPlaceResult:
-        self._close_phase()
-        log = self._log()
-        final = self.sim.object_pose(self.box)[0]
-        placement_error = float(np.linalg.norm(final[:2] - GOAL_XY))
-        success = reason is None and placement_error <= 0.02
-        if reason is None and not success:
-            reason = f"the object ended {1e2 * placement_error:.1f} cm from the goal"
-        estimate_error = (None if self.object_estimate is None
-                          else float(np.linalg.norm(self.object_estimate - self.true_centre)))
-        tau_max = robot.joint_limits().tau_max * self.sim.faults.torque_scale
-        saturated = int(np.sum(np.any(np.abs(log.tau) >= tau_max - 1e-9, axis=1)))
-        return PickPlaceResult(success, reason, placement_error, float(self.mass_estimate),
-                               float(self.sim.t), wall_s, self.object_estimate, estimate_error,
-                               self.phases, self.sim.fault_log, self.joint_filter.rejected,
-                               saturated, self.found_at, log)
-
-    def _log(self) -> TaskLog:
-        if not self.logs:
-            empty = np.empty((0, robot.N_JOINTS))
-            return TaskLog(np.empty(0), empty, empty, empty, np.empty(0), np.empty(0),
-                           np.empty((0, 3)), np.empty((0, 4)), np.empty(0, dtype=int))
-        t0 = np.cumsum([0.0] + [log.t[-1] + self.sim.dt for _, log in self.logs[:-1]])
-        cat = np.concatenate
-        recorded = cat([log.recorded for _, log in self.logs])
-        return TaskLog(cat([log.t + t for (_, log), t in zip(self.logs, t0, strict=True)]),
-                       cat([log.q for _, log in self.logs]),
-                       cat([log.q_d for _, log in self.logs]),
-                       cat([log.tau for _, log in self.logs]),
-                       cat([log.m_hat for _, log in self.logs]),
-                       recorded[:, 7], recorded[:, :3], recorded[:, 3:7],
-                       cat([np.full(len(log.t), phase) for phase, log in self.logs]))
+    def _carry_in_the_map(self) -> None:
+        """Attach the estimated box, lifted by :data:`CLEARANCE`, to the hand in the map."""
+        T_hand = kinematics.fk(self.skills.q_reference, "hand")
+        box_id = self.checker.add_box(self.object_estimate + [0, 0, CLEARANCE], OBJECT_SIZE)
+        T_box = np.eye(4)
+        T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
+        self.checker.fingers = OBJECT_SIZE[1] / 2
+        self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
 
 
-class _Piece:
-    """A trajectory seen from its step ``first`` on: what ``control.run`` tracks when a
-    motion runs in pieces. It samples at ``(first + k) dt``, the very times of the
-    motion run whole, so a motion in pieces is the same motion, bit for bit."""
+# -- the record ----------------------------------------------------------------------
 
-    def __init__(self, traj: trajectory.JointTrajectory, first: int, dt: float):
-        self.traj, self.first, self.dt = traj, first, dt
+class _PhaseClock:
+    """Wall-clock time charged to each phase, and the ``progress`` callback told of each."""
 
-    def sample_many(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        k = np.rint(np.asarray(times) / self.dt)
-        return self.traj.sample_many((k + self.first) * self.dt)
+    def __init__(self, progress: Callable[[str], None] | None):
+        self.progress = progress
+        self.wall_s = dict.fromkeys(PHASES, 0.0)
+        self.phase = PHASES[0]
+        self._start: float | None = None   # None before the first phase (the set-up)
+
+    def enter(self, phase: str) -> None:
+        self.stop()
+        self.phase = phase
+        if self.progress is not None:
+            self.progress(phase)
+
+    def stop(self) -> None:
+        """Charge the time since the last phase change to that phase."""
+        now = time.perf_counter()
+        if self._start is not None:
+            self.wall_s[self.phase] += now - self._start
+        self._start = now
+
+
+def _phase_timings(motions: list[tuple[str, loop.RunLog]], dt: float,
+                   wall_s: dict[str, float]) -> dict[str, PhaseTiming]:
+    """Each phase's simulated time, its motions' in order, beside its wall-clock time."""
+    phases = {name: PhaseTiming(wall_s=wall_s[name]) for name in PHASES}
+    for phase, log in motions:
+        phases[phase].sim_s += log.t[-1] + dt
+    return phases
+
+
+def _task_log(motions: list[tuple[str, loop.RunLog]], dt: float) -> TaskLog:
+    """The motions' logs end to end, on one clock, rows labelled by phase."""
+    if not motions:
+        empty = np.empty((0, robot.N_JOINTS))
+        return TaskLog(np.empty(0), empty, empty, empty, np.empty(0), np.empty(0),
+                       np.empty((0, 3)), np.empty((0, 4)), np.empty(0, dtype=int))
+    t0 = np.cumsum([0.0] + [log.t[-1] + dt for _, log in motions[:-1]])
+    cat = np.concatenate
+    recorded = cat([log.recorded for _, log in motions])
+    return TaskLog(cat([log.t + t for (_, log), t in zip(motions, t0, strict=True)]),
+                   cat([log.q for _, log in motions]),
+                   cat([log.q_d for _, log in motions]),
+                   cat([log.tau for _, log in motions]),
+                   cat([log.m_hat for _, log in motions]),
+                   recorded[:, 7], recorded[:, :3], recorded[:, 3:7],
+                   cat([np.full(len(log.t), PHASES.index(phase)) for phase, log in motions]))
+
+
+def _result(run: _PickAndPlace, reason: str | None, wall_s: float) -> PickPlaceResult:
+    """What ``run`` did, graded against the truth; ``reason`` why it stopped, if it did."""
+    run.clock.stop()
+    sim, motions = run.sim, run.skills.log
+    log = _task_log(motions, sim.dt)
+    final = sim.object_pose(run.box)[0]
+    placement_error = float(np.linalg.norm(final[:2] - GOAL_XY))
+    success = reason is None and placement_error <= 0.02
+    if reason is None and not success:
+        reason = f"the object ended {1e2 * placement_error:.1f} cm from the goal"
+    estimate_error = (None if run.object_estimate is None
+                      else float(np.linalg.norm(run.object_estimate - run.true_centre)))
+    tau_max = robot.joint_limits().tau_max * sim.faults.torque_scale
+    saturated = int(np.sum(np.any(np.abs(log.tau) >= tau_max - 1e-9, axis=1)))
+    return PickPlaceResult(success, reason, placement_error, float(run.mass_estimate),
+                           float(sim.t), wall_s, run.object_estimate, estimate_error,
+                           _phase_timings(motions, sim.dt, run.clock.wall_s), sim.fault_log,
+                           run.joint_filter.rejected, saturated, run.found_at, log)
 
 
 def _lift(height: float) -> np.ndarray:
@@ -737,8 +657,8 @@ def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,
                 run.search()
                 run.pick()
                 run.place()
-            except _AbortError as failure:
+            except TaskAbortedError as failure:
                 reason = str(failure)
-            return run.result(reason, time.perf_counter() - start)
+            return _result(run, reason, time.perf_counter() - start)
         finally:   # also when something raises: no PyBullet client outlives the run
             run.close()

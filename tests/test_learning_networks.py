@@ -417,8 +417,9 @@ def test_learned_model_shapes_and_consistency(learned, rng):
     tau = learned.inverse_dynamics(q, dq, ddq)
     np.testing.assert_allclose(tau, M @ ddq + C @ dq + G, atol=1e-12)
     np.testing.assert_allclose(learned.forward_dynamics(q, dq, tau), ddq, atol=1e-8)
-    with torch.no_grad():                                # exact: the same forward pass
-        np.testing.assert_array_equal(G, learned.gravity_net(_t(q)[None])[0].numpy())
+    with torch.no_grad():                  # numpy's products, torch's to rounding
+        G_torch = learned.gravity_net(_t(q)[None])[0].numpy()
+    np.testing.assert_allclose(G, G_torch, rtol=1e-12, atol=1e-12 * np.abs(G_torch).max())
     M_once, Gamma_once = learned.mass_and_christoffel(q)   # one pass for both
     np.testing.assert_allclose(M_once, M, rtol=0, atol=1e-12)
     np.testing.assert_allclose(Gamma_once, learned.christoffel(q), rtol=0, atol=1e-12)

@@ -112,6 +112,16 @@ def test_run_drives_the_software_on_the_simulator(model):
     assert log.max_error() < 0.01
 
 
+def test_a_run_that_stops_at_its_first_period_returns_its_reason(model):
+    with PandaSim(seed=3) as sim:
+        sim.reset(robot.Q_READY)
+        far = trajectory.time_parameterize([robot.Q_READY + 0.5, robot.Q_READY + 0.5])
+        log = loop.run(sim, control.PD(), far, duration=0.1, record=lambda: np.zeros(3),
+                       max_error=0.1)
+    assert len(log.t) == 0 and log.recorded.shape[0] == 0
+    assert log.stopped.startswith("tracking lost at t = 0.000 s")
+
+
 def test_the_old_names_in_control_still_import():
     assert control.run is loop.run and control.RunLog is loop.RunLog
     assert control.first_reading is loop.first_reading

@@ -86,7 +86,9 @@ Training (:func:`~pandalab.learning.training.train_gravity`,
 :mod:`pandalab.learning.training`, checkpoints
 (:func:`~pandalab.learning.checkpoints.save_checkpoint`,
 :func:`~pandalab.learning.checkpoints.load_checkpoint`) in
-:mod:`pandalab.learning.checkpoints`; their names still import from here.
+:mod:`pandalab.learning.checkpoints`; their names still import from here. The
+``"kinematic"`` structures also run in numpy at one configuration
+(:mod:`pandalab.learning.inference`), as :class:`LearnedModel` queries them.
 """
 
 from __future__ import annotations
@@ -98,9 +100,10 @@ import torch
 from torch import Tensor, nn
 
 from pandalab import robot
-from pandalab._checks import as_choice, as_joint_vector, as_vector
+from pandalab._checks import Bounds, as_choice, as_vector
 from pandalab.dynamics import Q_TOLERANCE
 from pandalab.errors import CheckpointError  # noqa: F401 (what load_checkpoint raises, here too)
+from pandalab.learning import inference
 
 N = robot.N_JOINTS
 DTYPE = torch.float64
@@ -637,10 +640,10 @@ def christoffel_from_mass(mass_net: MassNet, q: Tensor) -> Tensor:
     return _christoffel(mass_jacobian(mass_net, q))
 
 
-def _christoffel(dM: Tensor) -> Tensor:
-    """Gamma from dM[b, i, j, k] = dM_ij/dq_k."""
-    # dM[b, i, k, j] and dM[b, j, k, i], indexed [b, i, j, k]:
-    return 0.5 * (dM + dM.transpose(-1, -2) - dM.permute(0, 3, 1, 2))
+def _christoffel(dM: Tensor | np.ndarray) -> Tensor | np.ndarray:
+    """Gamma from dM[..., i, j, k] = dM_ij/dq_k, a Tensor or an ndarray."""
+    dM_ikj = dM.swapaxes(-1, -2)                          # dM[..., i, k, j]
+    return 0.5 * (dM + dM_ikj - dM_ikj.swapaxes(-3, -2))  # the last: dM[..., j, k, i]
 
 
 def coriolis_from_mass(mass_net: MassNet, q: Tensor, dq: Tensor) -> Tensor:
@@ -671,6 +674,12 @@ class LearnedModel:
     controller can take either. Inputs are validated as ``PandaModel`` does
     (``q`` inside the joint limits widened by ``Q_TOLERANCE``).
 
+    Nets of the ``"kinematic"`` structure are evaluated in numpy
+    (:mod:`pandalab.learning.inference`) on views of their weights
+    (:class:`~pandalab.learning.inference.LiveWeights`), so the results follow any
+    later change to the nets or to ``gravity_net`` and ``mass_net``; the other
+    structures, and nets whose weights are not float64 on the CPU, run through torch.
+
     Parameters
     ----------
     gravity_net : GravityNet, optional
@@ -688,15 +697,17 @@ class LearnedModel:
         self.gravity_net = gravity_net
         self.mass_net = mass_net
         self.limits = robot.joint_limits()
+        self._joint_angles = Bounds(self.limits.q_min, self.limits.q_max, "rad",
+                                    tol=Q_TOLERANCE)
+        self._gravity_weights = inference.LiveWeights(inference.GravityWeights)
+        self._mass_weights = inference.LiveWeights(inference.MassWeights)
 
-    def _q(self, q) -> Tensor:
-        q = as_joint_vector(q, "q", self.limits.q_min, self.limits.q_max, "rad",
-                            tol=Q_TOLERANCE)
-        return torch.as_tensor(q, dtype=DTYPE)[None]
+    def _q(self, q) -> np.ndarray:
+        return self._joint_angles(q, "q")
 
     @staticmethod
-    def _v(x, name: str) -> Tensor:
-        return torch.as_tensor(as_vector(x, name, N), dtype=DTYPE)[None]
+    def _tensor(x: np.ndarray) -> Tensor:
+        return torch.as_tensor(x, dtype=DTYPE)[None]
 
     def _need(self, which: str) -> nn.Module:
         net = getattr(self, which)
@@ -708,37 +719,48 @@ class LearnedModel:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         r"""Gravity torque :math:`\hat G(q)` [N m], shape (7,)."""
         net = self._need("gravity_net")
+        q = self._q(q)
+        weights = self._gravity_weights.of(net)
+        if weights is not None:
+            return inference.gravity(weights, q)
         with torch.no_grad():
-            return net(self._q(q))[0].numpy()
+            return net(self._tensor(q))[0].numpy()
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         r"""Joint-space inertia :math:`\hat M(q)` [kg m^2], shape (7, 7), SPD."""
         net = self._need("mass_net")
+        q = self._q(q)
+        weights = self._mass_weights.of(net)
+        if weights is not None:
+            return inference.mass_matrix(weights, q)
         with torch.no_grad():
-            return net(self._q(q))[0].numpy()
+            return net(self._tensor(q))[0].numpy()
+
+    def _mass_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """M-hat (7, 7) and dM[i, j, k] = dM_ij/dq_k (7, 7, 7) from one pass."""
+        net = self._need("mass_net")
+        q = self._q(q)
+        weights = self._mass_weights.of(net)
+        if weights is not None:
+            return inference.mass_and_jacobian(weights, q)
+        with torch.no_grad():
+            M, dM = net.mass_and_jacobian(self._tensor(q))
+        return M[0].numpy(), dM[0].numpy()
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
         r"""Christoffel symbols :math:`\Gamma_{ijk}` of :math:`\hat M`, shape (7, 7, 7)."""
-        net = self._need("mass_net")
-        with torch.no_grad():
-            return christoffel_from_mass(net, self._q(q))[0].numpy()
+        return _christoffel(self._mass_and_jacobian(q)[1])
 
     def mass_and_christoffel(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r""":meth:`mass_matrix` and :meth:`christoffel` from one pass through the mass
         network: shapes (7, 7) and (7, 7, 7)."""
-        net = self._need("mass_net")
-        with torch.no_grad():
-            M, dM = net.mass_and_jacobian(self._q(q))
-            return M[0].numpy(), _christoffel(dM)[0].numpy()
+        M, dM = self._mass_and_jacobian(q)
+        return M, _christoffel(dM)
 
     def _mass_and_coriolis(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
         """M-hat and C-hat from one pass through the mass network."""
-        net = self._need("mass_net")
-        q_t, dq_t = self._q(q), self._v(dq, "dq")
-        with torch.no_grad():
-            M, dM = net.mass_and_jacobian(q_t)
-            C = torch.einsum("bijk,bk->bij", _christoffel(dM), dq_t)
-        return M[0].numpy(), C[0].numpy()
+        M, Gamma = self.mass_and_christoffel(q)
+        return M, Gamma @ as_vector(dq, "dq", N)
 
     def coriolis(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Coriolis matrix :math:`\hat C(q, \dot q)` [N m s], shape (7, 7)."""

@@ -1,0 +1,225 @@
+r"""The arm's motion skills, the verbs a task script is written in.
+
+A :class:`Skills` holds the simulated world and the robot's software on it (the
+adaptive controller, the joint filter, the collision checker of the robot's map,
+a random generator) and offers what the arm can do: find a joint configuration
+(:meth:`~Skills.ik`) and a path to it (:meth:`~Skills.plan`), move along a path
+(:meth:`~Skills.move`, :meth:`~Skills.straight`), track a trajectory
+(:meth:`~Skills.follow`), stand still (:meth:`~Skills.hold`), close on an object
+and let it go (:meth:`~Skills.grasp`, :meth:`~Skills.release`).
+
+Every motion starts from where the last one's reference ended, so a script of
+skills is one continuous reference, and every motion's log is kept under the
+label of the phase that ran it. A skill that cannot do its work raises an error
+whose message says why; the task ends with it as its reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from pandalab import collision, control, kinematics, loop, planning, robot, trajectory
+from pandalab._checks import as_count, as_float_in, as_positive
+from pandalab.errors import IKError, PlanningError, TaskAbortedError
+from pandalab.estimation import JointFilter
+from pandalab.sim import PandaSim
+
+_FINGER_TOLERANCE = 0.004   # a finger closer than this inside the object's half width: empty
+
+
+class Skills:
+    """The motion skills of the arm on one simulated world.
+
+    Parameters
+    ----------
+    sim : PandaSim
+        The world; its time step is the control period.
+    controller : pandalab.control.AdaptiveController
+    joint_filter : pandalab.estimation.JointFilter
+    checker : pandalab.collision.CollisionChecker
+        The robot's map, for IK solutions and plans.
+    rng : numpy.random.Generator
+        Draws the IK restarts and the planner's samples.
+    record : callable
+        Called before each control period; its (d,) results are kept in each
+        motion's ``RunLog.recorded``.
+    speed : float
+        Fraction of the velocity and acceleration limits of :meth:`move` by default.
+    planning_attempts, ik_attempts : int
+        RRT-Connect runs, and IK solutions tried, before :meth:`plan`, :meth:`ik` fail.
+    max_error : float
+        Estimated tracking error at which a motion is given up [rad].
+    grip_check_period : float
+        How often the fingers are checked while an object is held [s], at least ``sim.dt``.
+
+    Attributes
+    ----------
+    phase : str
+        The label of the motions logged from now on, named in the errors they raise.
+    log : list of (str, pandalab.loop.RunLog)
+        Every motion that ran, with its label, in order.
+    held_width : float or None
+        Width of the object held since :meth:`grasp` [m]; None with an empty hand.
+
+    Examples
+    --------
+    A grasp on nothing ends with its reason:
+
+    >>> from pandalab.dynamics import PandaModel
+    >>> with PandaSim() as sim, PandaModel() as model, collision.CollisionChecker() as checker:
+    ...     joint_filter = JointFilter(sim.dt, 1e-3, q0=loop.first_reading(sim).q, model=model)
+    ...     skills = Skills(sim, control.AdaptiveController(model, sim.dt), joint_filter,
+    ...                     checker, np.random.default_rng(0), record=lambda: [sim.fingers],
+    ...                     speed=0.5, planning_attempts=3, ik_attempts=10, max_error=0.25,
+    ...                     grip_check_period=0.1)
+    ...     skills.grasp(0.04)    # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+        ...
+    pandalab.errors.TaskAbortedError: grasp failed: the fingers closed to ... than the 40 mm object
+    """
+
+    def __init__(self, sim: PandaSim, controller: control.AdaptiveController,
+                 joint_filter: JointFilter, checker: collision.CollisionChecker,
+                 rng: np.random.Generator, *, record: Callable[[], np.ndarray], speed: float,
+                 planning_attempts: int, ik_attempts: int, max_error: float,
+                 grip_check_period: float):
+        self.sim, self.controller, self.joint_filter = sim, controller, joint_filter
+        self.checker, self.rng, self.record = checker, rng, record
+        self.speed = as_positive(speed, "speed", 1.0)
+        self.planning_attempts = as_count(planning_attempts, "planning_attempts", 1)
+        self.ik_attempts = as_count(ik_attempts, "ik_attempts", 1)
+        self.max_error = as_positive(max_error, "max_error")
+        self.grip_check_period = as_float_in(grip_check_period, "grip_check_period", sim.dt,
+                                             np.inf, "s")
+        self.phase = ""
+        self.log: list[tuple[str, loop.RunLog]] = []
+        self.held_width: float | None = None
+
+    @property
+    def q_reference(self) -> np.ndarray:
+        """Where the last motion's reference ended (not the noisy estimate) [rad], (7,)."""
+        return self.log[-1][1].q_d[-1] if self.log else self.joint_filter.q
+
+    # -- finding where to go -----------------------------------------------------
+    def ik(self, T: np.ndarray, what: str, frame: str = "grasp") -> np.ndarray:
+        """A collision-free configuration putting ``frame`` at ``T``, near the reference.
+
+        The first attempt starts from :attr:`q_reference`, the others from a random
+        elbow position; ``what`` names the pose in the error.
+        """
+        q0, residual = self.q_reference, None
+        for _ in range(self.ik_attempts):
+            try:
+                q = kinematics.ik(T, q0, frame=frame, rng=self.rng, posture=q0)
+            except IKError as error:
+                residual = error.residual
+            else:
+                if self.checker.is_free(q):
+                    return q
+            # Another elbow position: joints 1 and 3 swing it about the shoulder-wrist line.
+            q0 = robot.Q_READY.copy()
+            q0[[0, 2]] += self.rng.uniform(-0.8, 0.8, 2)
+        found = ("only solutions in collision" if residual is None
+                 else f"residual {residual:.1e}")
+        raise TaskAbortedError(f"no collision-free inverse kinematics solution {what} ({found})")
+
+    def plan(self, q_goal: np.ndarray, what: str) -> list[np.ndarray]:
+        """A shortcut RRT-Connect path from :attr:`q_reference` to ``q_goal``, free in the map."""
+        q_start, reasons = self.q_reference, []
+        for _ in range(self.planning_attempts):
+            try:
+                path = planning.rrt_connect(q_start, q_goal, self.checker.is_free, rng=self.rng,
+                                            time_budget_s=10.0)
+                return planning.shortcut(path, self.checker.is_free, rng=self.rng)
+            except PlanningError as error:
+                reasons.append(error.reason)
+        raise TaskAbortedError(f"no collision-free path {what} after "
+                               f"{self.planning_attempts} attempts ({', '.join(reasons)})")
+
+    # -- moving ------------------------------------------------------------------
+    def move(self, path, speed: float | None = None) -> None:
+        """Follow the joint ``path`` (K, 7), timed at ``speed`` (default :attr:`speed`)."""
+        self.follow(trajectory.time_parameterize(
+            path, scale=self.speed if speed is None else speed))
+
+    def straight(self, T: np.ndarray, speed: float = 0.2) -> None:
+        """Move the grasp point on a straight line to the pose ``T`` (4, 4)."""
+        try:
+            path = trajectory.cartesian_segment(self.q_reference, T)
+        except IKError as error:
+            raise TaskAbortedError(
+                f"the straight-line motion has no IK solution ({error})") from error
+        self.move(path, speed)
+
+    def hold(self, duration: float) -> None:
+        """Keep the arm at :attr:`q_reference` for ``duration`` [s]."""
+        q = self.q_reference
+        self.follow(trajectory.time_parameterize([q, q]), hold=duration)
+
+    def follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
+        """Track ``traj``, then hold its end for ``hold`` [s].
+
+        While an object is held the motion runs in pieces of :attr:`grip_check_period`,
+        the grip checked after each; the pieces sample the very times of the whole.
+        """
+        dt = self.sim.dt
+        steps = int(round((traj.duration + hold) / dt))
+        piece = steps if self.held_width is None else int(round(self.grip_check_period / dt))
+        for first in range(0, steps, piece):
+            self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt)
+            if self.held_width is not None:
+                self._check_held()
+
+    def _run(self, traj, duration: float) -> None:
+        log = loop.run(self.sim, self.controller, traj, duration=duration,
+                       joint_filter=self.joint_filter, record=self.record,
+                       max_error=self.max_error)
+        if len(log.t):
+            self.log.append((self.phase, log))
+        if log.stopped:    # its t is the simulator's clock: time since the run began
+            raise TaskAbortedError(f"{log.stopped}, in the {self.phase} phase (the motors "
+                                   "saturated or the arm hit something)")
+
+    # -- the hand ----------------------------------------------------------------
+    def grasp(self, width: float) -> None:
+        """Close the hand on an object ``width`` [m] across, and check that it holds it.
+
+        The hand has no touch sensor: fingers closed past the object mean it is not there.
+        """
+        self.sim.close_gripper()
+        self.hold(0.4)
+        if self.sim.fingers < width / 2 - _FINGER_TOLERANCE:
+            raise TaskAbortedError(f"grasp failed: the fingers closed to "
+                                   f"{2e3 * self.sim.fingers:.0f} mm, narrower than the "
+                                   f"{1e3 * width:.0f} mm object")
+        self.held_width = width
+
+    def release(self) -> None:
+        """Open the hand; from that instant the model carries no payload (keeping the
+        estimate would push the emptied hand up: 0.15 rad at 3 kg)."""
+        self.controller.adapt = False
+        self.controller.m_hat = 0.0
+        self.held_width = None
+        self.sim.open_gripper()
+        self.hold(0.3)
+
+    def _check_held(self) -> None:
+        if self.sim.fingers < self.held_width / 2 - _FINGER_TOLERANCE:
+            raise TaskAbortedError(f"the object slipped out of the grasp in the "
+                                   f"{self.phase} phase (noticed at t = {self.sim.t:.2f} s: "
+                                   f"the fingers {2e3 * self.sim.fingers:.0f} mm apart)")
+
+
+class _Piece:
+    """A trajectory seen from its step ``first`` on: what ``loop.run`` tracks when a
+    motion runs in pieces. It samples at ``(first + k) dt``, the very times of the
+    motion run whole, so a motion in pieces is the same motion, bit for bit."""
+
+    def __init__(self, traj: trajectory.JointTrajectory, first: int, dt: float):
+        self.traj, self.first, self.dt = traj, first, dt
+
+    def sample_many(self, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = np.rint(np.asarray(times) / self.dt)
+        return self.traj.sample_many((k + self.first) * self.dt)

@@ -1,0 +1,81 @@
+import contextlib
+
+import numpy as np
+import pytest
+
+from pandalab import collision, control, kinematics, loop, robot, trajectory
+from pandalab.dynamics import PandaModel
+from pandalab.errors import TaskAbortedError
+from pandalab.estimation import JointFilter
+from pandalab.sim import Faults, PandaSim
+from pandalab.skills import Skills, _Piece
+
+
+@contextlib.contextmanager
+def arm_skills(seed: int = 0, faults: Faults | None = None, **settings):
+    """Skills on a fresh world with noisy encoders, on the true arm model."""
+    with PandaSim(seed=seed, joint_noise_std=1e-3, faults=faults) as sim, PandaModel() as model, \
+            collision.CollisionChecker() as checker:
+        joint_filter = JointFilter(sim.dt, 1e-3, sigma_acc=2.0,
+                                   q0=loop.first_reading(sim).q, model=model)
+        yield Skills(sim, control.AdaptiveController(model, sim.dt), joint_filter, checker,
+                     np.random.default_rng(seed), record=lambda: [sim.fingers],
+                     **{"speed": 0.5, "planning_attempts": 3, "ik_attempts": 10,
+                        "max_error": 0.25, "grip_check_period": 0.1, **settings})
+
+
+def test_a_trajectory_in_pieces_samples_the_times_of_the_whole():
+    dt, piece = 1e-3, 100
+    traj = trajectory.time_parameterize([robot.Q_READY, robot.Q_READY + 0.3], scale=0.5)
+    steps = int(round(traj.duration / dt)) + 50
+    whole = traj.sample_many(np.arange(steps) * dt)
+    pieces = [_Piece(traj, first, dt).sample_many(np.arange(min(piece, steps - first)) * dt)
+              for first in range(0, steps, piece)]
+    for sampled, in_pieces in zip(whole, zip(*pieces, strict=True), strict=True):
+        assert np.array_equal(sampled, np.concatenate(in_pieces))
+
+
+def test_a_motion_with_an_object_held_runs_in_pieces_and_is_the_same_motion():
+    path = [robot.Q_READY, robot.Q_READY + 0.2]
+    logs = []
+    for held in (None, 0.0):     # width 0: the grip check runs and never fails
+        with arm_skills() as skills:
+            skills.held_width = held
+            skills.move(path)
+            logs.append([log for _, log in skills.log])
+    whole, pieces = logs
+    assert len(whole) == 1
+    assert len(pieces) == int(np.ceil(len(whole[0].t) / 100)) > 1
+    assert all(len(log.t) == 100 for log in pieces[:-1])
+    for name in ("q", "q_d", "tau", "q_est"):
+        assert np.array_equal(getattr(whole[0], name),
+                              np.concatenate([getattr(log, name) for log in pieces]))
+
+
+def test_a_grasp_on_nothing_fails_and_holds_nothing():
+    with arm_skills() as skills:
+        skills.phase = "grasp"
+        with pytest.raises(TaskAbortedError, match=r"grasp failed: the fingers closed to \d+ mm, "
+                                              r"narrower than the 40 mm object"):
+            skills.grasp(0.04)
+        assert skills.held_width is None
+        assert [(label, len(log.t)) for label, log in skills.log] == [("grasp", 400)]
+
+
+def test_lost_tracking_ends_the_motion_and_names_its_phase():
+    with arm_skills(max_error=0.05, faults=Faults(torque_scale=0.05)) as skills:   # the arm sags
+        skills.phase = "approach"
+        with pytest.raises(TaskAbortedError, match=r"^tracking lost at t = .*, in the "
+                                              r"approach phase"):
+            skills.hold(2.0)
+        [(label, log)] = skills.log
+        assert label == "approach" and log.stopped and len(log.t) < 2000
+
+
+def test_an_unreachable_pose_fails_with_the_residual():
+    with arm_skills(ik_attempts=2) as skills:
+        T = kinematics.fk(robot.Q_READY)
+        T[:3, 3] = [2.0, 0.0, 0.5]           # beyond the arm's reach
+        with pytest.raises(TaskAbortedError, match=r"no collision-free inverse kinematics solution "
+                                              r"out of reach \(residual \d\.\de[+-]\d+\)"):
+            skills.ik(T, "out of reach")
