@@ -48,6 +48,12 @@ parts:
           - file: appendix/api/sim
           - file: appendix/api/learning-data
           - file: appendix/api/learning-experiments
+          - file: appendix/api/learning-rest
+          - file: appendix/api/learning-gravity-experiment
+          - file: appendix/api/learning-acceleration
+          - file: appendix/api/learning-mass-experiment
+          - file: appendix/api/learning-friction-experiment
+          - file: appendix/api/learning-truth
           - file: appendix/api/learning-networks
           - file: appendix/api/learning-training
           - file: appendix/api/learning-checkpoints

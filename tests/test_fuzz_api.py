@@ -17,7 +17,14 @@ from hypothesis.extra.numpy import arrays
 
 from pandalab import control, kinematics, perception, planning, robot, task, trajectory
 from pandalab.errors import IKError, PandalabError, PlanningError
-from pandalab.learning import data, experiments, least_squares
+from pandalab.learning import (
+    data,
+    experiments,
+    friction_experiment,
+    gravity_experiment,
+    least_squares,
+    mass_experiment,
+)
 from pandalab.sim import CameraConfig, CameraImage
 
 N = robot.N_JOINTS
@@ -365,7 +372,8 @@ BAD_MASS_ARGUMENTS = st.one_of(
 def no_simulation(monkeypatch):
     def reached(*args, **kwargs):
         raise _ReachedSimulationError
-    monkeypatch.setattr(experiments, "_run_all", reached)
+    for experiment in (gravity_experiment, mass_experiment, friction_experiment):
+        monkeypatch.setattr(experiment, "_run_all", reached)
     monkeypatch.setattr(task, "_PickAndPlace", reached)
 
 

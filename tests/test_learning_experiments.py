@@ -1,4 +1,6 @@
-"""Tests of pandalab.learning.experiments: labels from what the robot measures."""
+"""Tests of pandalab.learning.experiments, through it of the modules it gathers (rest,
+gravity_experiment, acceleration, mass_experiment, friction_experiment, truth): labels
+from what the robot measures."""
 
 import numpy as np
 import pytest
@@ -6,6 +8,15 @@ from conftest import random_configurations
 from scipy.stats import qmc
 
 from pandalab import robot
+from pandalab.dynamics import PandaModel
+from pandalab.learning import (
+    acceleration,
+    friction_experiment,
+    gravity_experiment,
+    mass_experiment,
+    rest,
+    truth,
+)
 from pandalab.learning import experiments as ex
 from pandalab.learning.data import GravityDataset, MassDataset
 
@@ -128,7 +139,7 @@ def test_window_tradeoff_shows_bias_growing_and_noise_falling():
 
 
 def test_mass_least_squares_fills_a_stuck_joint_from_symmetry(rng):
-    M = ex.PandaModel().mass_matrix(robot.Q_READY)
+    M = PandaModel().mass_matrix(robot.Q_READY)
     Qdd = rng.normal(size=(7, 7))
     valid = np.ones((7, 7), bool)
     valid[3, 2] = False  # joint 4 stuck in probe 3: its friction torque is unknown
@@ -156,7 +167,12 @@ def no_model(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("the true model was built while collecting labels")
 
-    monkeypatch.setattr(ex, "PandaModel", refuse)
+    modules = (rest, gravity_experiment, acceleration, mass_experiment, friction_experiment,
+               truth)
+    holders = [module for module in modules if hasattr(module, "PandaModel")]
+    assert holders, "no experiment module imports PandaModel: the fixture guards nothing"
+    for module in holders:
+        monkeypatch.setattr(module, "PandaModel", refuse)
 
 
 @pytest.mark.parametrize("collect, kwargs", [
@@ -173,7 +189,7 @@ def test_labels_are_collected_without_the_true_model(no_model, collect, kwargs):
 
 def test_truth_is_attached_afterwards_at_the_measured_configurations():
     ds = ex.collect_gravity(3, with_truth=False, progress=False)
-    with ex.PandaModel() as model:
+    with PandaModel() as model:
         expected = [model.gravity(q) for q in ds.q]
     # exact: attach_truth runs this same model.gravity(q) loop
     np.testing.assert_array_equal(ex.attach_truth(ds).G_true, expected)
