@@ -47,8 +47,10 @@ class Skills:
         motion's ``RunLog.recorded``.
     speed : float
         Fraction of the velocity and acceleration limits of :meth:`move` by default.
-    planning_attempts, ik_attempts : int
-        RRT-Connect runs, and IK solutions tried, before :meth:`plan`, :meth:`ik` fail.
+    planning_attempts : int
+        RRT-Connect runs before :meth:`plan` fails.
+    ik_attempts : int
+        IK solutions tried before :meth:`ik` fails.
     max_error : float
         Estimated tracking error at which a motion is given up [rad].
     grip_check_period : float
