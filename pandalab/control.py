@@ -412,8 +412,8 @@ class AdaptiveController:
                            or dq_d @ dq_d > self.rest_speed * self.rest_speed):
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
             # only ever moves m_hat towards a true mass inside the interval.
-            self.m_hat = float(np.clip(self.m_hat - self.dt * self.gamma * (Y @ s),
-                                       0.0, self.m_max))
+            step = self.m_hat - self.dt * self.gamma * float(Y @ s)
+            self.m_hat = min(max(step, 0.0), self.m_max)
             self._add_to_average(self.m_hat)
         return _clip(tau)
 

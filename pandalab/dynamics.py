@@ -32,6 +32,7 @@ import pinocchio as pin
 
 from pandalab import rigid_body, robot
 from pandalab._checks import RATE_BOUND, Bounds, StateBounds, as_bounded_vector, as_positive
+from pandalab._linalg import spd_solve
 from pandalab.errors import SimulationClosedError
 
 N = robot.N_JOINTS
@@ -347,4 +348,4 @@ def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq:
     if m > 0:
         M_1, b_1 = payload._dynamics(q, dq)
         M, bias = M + m * M_1, bias + m * b_1
-    return np.linalg.solve(M, tau - bias)
+    return spd_solve(M, tau - bias)

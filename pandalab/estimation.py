@@ -41,6 +41,7 @@ from scipy import stats
 
 from pandalab import robot
 from pandalab._checks import MIN_STD, as_float_in, as_positive, as_std, as_vector
+from pandalab._linalg import spd_inverse
 from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
 from pandalab.perception import Detection, project, project_jacobian
 
@@ -160,17 +161,16 @@ class JointFilter:
 
     def _build(self, q0: np.ndarray, dq0: np.ndarray) -> KalmanFilter:
         dt, eye, zero = self.dt, np.eye(N), np.zeros((N, N))
-        kf = KalmanFilter(dim_x=2 * N, dim_z=N if self.sigma_dq is None else 2 * N, dim_u=N)
+        kf = ReadingsFirstKalmanFilter(dim_x=2 * N, dim_z=N if self.sigma_dq is None else 2 * N,
+                                       dim_u=N)
         kf.x = np.r_[q0, dq0].reshape(-1, 1)
         kf.F = np.block([[eye, dt * eye], [zero, eye]])
         kf.B = np.vstack([dt**2 * eye, dt * eye])
         kf.Q = kf.B @ kf.B.T * self.sigma_acc**2
         kf.P = np.diag(np.r_[np.full(N, self.sigma_q**2), np.full(N, 0.1**2)])
         if self.sigma_dq is None:
-            kf.H = np.hstack([eye, zero])
             kf.R = eye * self.sigma_q**2
         else:
-            kf.H = np.eye(2 * N)
             kf.R = np.diag(np.r_[np.full(N, self.sigma_q**2), np.full(N, self.sigma_dq**2)])
         return kf
 
@@ -229,27 +229,66 @@ class JointFilter:
             if dq_measured is None:
                 raise ValueError("dq_measured is required: the filter was built with sigma_dq")
             z = np.r_[z, as_vector(dq_measured, "dq_measured", N)]
-        z = z.reshape(-1, 1)
-        if self.gate is not None and self.mahalanobis2(z) > self.gate:
+        y, S, S_inv = self.kf.innovation(z)
+        if self.gate is not None and y @ S_inv @ y > self.gate:
             if self._rejected_in_row < MAX_REJECTIONS:
                 self.rejected += 1
                 self._rejected_in_row += 1
                 return False
         self._rejected_in_row = 0
-        # y = z - H x;  K = P H' (H P H' + R)^-1;  x = x + K y
-        self.kf.update(z)
+        # K = P H' S^-1;  x = x + K y;  P = (I - K H) P (I - K H)' + K R K'
+        self.kf.correct(z, y, S, S_inv)
         return True
 
     def mahalanobis2(self, z: np.ndarray) -> float:
         r"""Squared Mahalanobis distance of a reading from the prediction, :math:`y^T S^{-1} y`.
 
-        The readings are the first ``len(z)`` states (:math:`H = [I \; 0]`), so
-        :math:`S = H P H^\top + R` is the leading block of :math:`P` plus :math:`R`.
+        ``z`` holds the readings, the first ``len(z)`` states (:math:`H = [I \; 0]`).
         """
-        kf, n = self.kf, self.kf.dim_z
-        y = np.ravel(z) - kf.x[:n, 0]
-        S = kf.P[:n, :n] + kf.R
-        return float(y @ np.linalg.solve(S, y))
+        y, _, S_inv = self.kf.innovation(as_vector(np.ravel(z), "z", self.kf.dim_z))
+        return float(y @ S_inv @ y)
+
+
+class ReadingsFirstKalmanFilter(KalmanFilter):
+    r"""filterpy's linear Kalman filter for readings that are the first states,
+    :math:`H = [I \; 0]`: the joint filter's case.
+
+    Its :meth:`update` is filterpy's, Joseph form included, with the products by
+    :math:`H` taken as slices: :math:`S = H P H^\top + R` is the leading block of
+    :math:`P` plus :math:`R`, and :math:`P H^\top` is :math:`P`'s leading columns.
+    Split in two, :meth:`innovation` then :meth:`correct`, it lets a gate use the
+    same :math:`S^{-1}` as the gain. ``H`` is fixed at construction.
+    """
+
+    def __init__(self, dim_x: int, dim_z: int, dim_u: int = 0):
+        super().__init__(dim_x=dim_x, dim_z=dim_z, dim_u=dim_u)
+        self.H = np.eye(dim_z, dim_x)
+
+    def innovation(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y = z - H x``, :math:`S` and :math:`S^{-1}` for readings ``z`` of shape (dim_z,)."""
+        n = self.dim_z
+        S = self.P[:n, :n] + self.R
+        return z - self.x[:n, 0], S, spd_inverse(S)
+
+    def correct(self, z: np.ndarray, y: np.ndarray, S: np.ndarray, S_inv: np.ndarray) -> None:
+        """The update with :meth:`innovation`'s ``y``, ``S`` and ``S_inv`` for ``z``."""
+        n, P = self.dim_z, self.P
+        K = P[:, :n] @ S_inv
+        I_KH = self._I.copy()
+        I_KH[:, :n] -= K
+        self.x = self.x + (K @ y)[:, None]
+        self.P = I_KH @ P @ I_KH.T + K @ self.R @ K.T
+        self.y, self.S, self.SI, self.K, self.z = y[:, None], S, S_inv, K, z[:, None].copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+
+    def update(self, z, R=None, H=None) -> None:
+        """filterpy's update; with the filter's own ``R`` and ``H``, in slices."""
+        if z is None or R is not None or H is not None:
+            super().update(z, R, H)
+            return
+        z = np.reshape(np.asarray(z, dtype=float), self.dim_z)
+        self.correct(z, *self.innovation(z))
 
 
 class LandmarkFilter:

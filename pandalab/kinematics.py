@@ -45,7 +45,6 @@ import math
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack
 
 from pandalab import rigid_body, robot
 from pandalab._checks import (
@@ -56,6 +55,7 @@ from pandalab._checks import (
     as_rng,
     as_vector,
 )
+from pandalab._linalg import spd_solve
 from pandalab.errors import IKError
 
 # --------------------------------------------------------------------------- #
@@ -537,15 +537,6 @@ def _converged(e: np.ndarray, tol_position: float, tol_orientation: float) -> bo
     return bool(e[:3] @ e[:3] <= tol_position**2 and e[3:] @ e[3:] <= tol_orientation**2)
 
 
-def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cholesky solve of a symmetric positive definite system (LAPACK dposv: a fifth
-    of the call overhead of numpy.linalg.solve at 7 x 7)."""
-    _, x, info = lapack.dposv(A, b)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"dposv failed with info = {info}")
-    return x
-
-
 def _lm_step(J: np.ndarray, e: np.ndarray, lam: float,
              d_posture: np.ndarray | None) -> np.ndarray:
     r"""Damped step towards the pose plus the posture step in the null space of J.
@@ -563,10 +554,10 @@ def _lm_step(J: np.ndarray, e: np.ndarray, lam: float,
     diagonal = slice(None, None, J.shape[1] + 1)        # of the flattened n x n matrix
     A = JtJ.copy()
     A.flat[diagonal] += lam
-    dq = _spd_solve(A, J.T @ e)
+    dq = spd_solve(A, J.T @ e)
     if d_posture is not None:
         JtJ.flat[diagonal] += _EPS_NULL
-        dq += _EPS_NULL * _spd_solve(JtJ, d_posture)
+        dq += _EPS_NULL * spd_solve(JtJ, d_posture)
     return dq
 
 

@@ -198,3 +198,26 @@ def test_the_gate_distance_is_the_innovation_of_filterpy(sigma_dq, rng):
         expected = y @ np.linalg.solve(kf.H @ kf.P @ kf.H.T + kf.R, y)
         assert f.mahalanobis2(z) == pytest.approx(expected, rel=1e-9)
         f.update(z[:7], None if sigma_dq is None else z[7:])
+
+
+@pytest.mark.parametrize("sigma_dq", [None, 0.05])
+def test_the_joint_filters_update_is_filterpys(sigma_dq, rng):
+    """ReadingsFirstKalmanFilter's update, in slices of P, against filterpy's own on
+    the same filter: estimates, covariances, gains and likelihoods agree to rounding."""
+    from filterpy.kalman import KalmanFilter
+
+    ours = JointFilter(1e-3, 1e-3, sigma_dq=sigma_dq).kf
+    reference = KalmanFilter(dim_x=14, dim_z=ours.dim_z, dim_u=7)
+    for name in ("x", "F", "B", "Q", "P", "H", "R"):
+        setattr(reference, name, getattr(ours, name).copy())
+    for _ in range(50):
+        u = rng.normal(0.0, 5.0, (7, 1))
+        ours.predict(u=u)
+        reference.predict(u=u)
+        z = reference.x[:ours.dim_z, 0] + rng.normal(0.0, 1e-3, ours.dim_z)
+        ours.update(z)
+        reference.update(z.reshape(-1, 1))
+        for name in ("x", "P", "K", "S", "y"):
+            np.testing.assert_allclose(getattr(ours, name), getattr(reference, name),
+                                       rtol=1e-10, atol=1e-15, err_msg=name)
+        assert ours.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-10)
