@@ -390,8 +390,9 @@ class PandaSim(OwnsClient):
     @property
     def fingers(self) -> float:
         """Opening of each finger [m] (mean of the two)."""
-        states = p.getJointStates(self.body, FINGER_JOINTS, physicsClientId=self.client)
-        return float(np.mean([s[0] for s in states]))
+        (left, *_), (right, *_) = p.getJointStates(self.body, FINGER_JOINTS,
+                                                  physicsClientId=self.client)
+        return 0.5 * (left + right)
 
     def read_joints(self) -> JointReading | None:
         """Encoder readings: true state plus seeded Gaussian noise.

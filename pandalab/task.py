@@ -389,7 +389,7 @@ class _PickAndPlace:
     def _record(self) -> np.ndarray:
         """The truth kept each period for the replay: the object's pose, the fingers."""
         position, quaternion = self.sim.object_pose(self.box)
-        return np.r_[position, quaternion, self.sim.fingers]
+        return np.concatenate([position, quaternion, [self.sim.fingers]])
 
     def _enter(self, phase: str) -> None:
         self.clock.enter(phase)
