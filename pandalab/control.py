@@ -47,6 +47,7 @@ import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_spd_matrix, as_vector
+from pandalab._linalg import spd_solve
 from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
 from pandalab.estimation import friction_estimate
 
@@ -502,7 +503,7 @@ class CachedModel:
         r""":math:`\hat M^{-1}(\tau - \hat C\dot q - \hat G)` [rad/s^2], shape (7,)."""
         M = self._terms(q)[0]
         bias = self.inverse_dynamics(q, dq, np.zeros(N))
-        return np.linalg.solve(M, as_vector(tau, "tau", N) - bias)
+        return spd_solve(M, as_vector(tau, "tau", N) - bias)
 
 
 class EstimatedPayloadModel:

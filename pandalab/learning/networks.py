@@ -101,6 +101,7 @@ from torch import Tensor, nn
 
 from pandalab import robot
 from pandalab._checks import Bounds, as_choice, as_vector
+from pandalab._linalg import spd_solve
 from pandalab.dynamics import Q_TOLERANCE
 from pandalab.errors import CheckpointError  # noqa: F401 (what load_checkpoint raises, here too)
 from pandalab.learning import inference
@@ -790,7 +791,7 @@ class LearnedModel:
         r""":math:`\ddot q = \hat M^{-1}(\tau - \hat C \dot q - \hat G)` [rad/s^2], shape (7,)."""
         tau = as_vector(tau, "tau", N)
         M, C = self._mass_and_coriolis(q, dq)
-        return np.linalg.solve(M, tau - C @ as_vector(dq, "dq", N) - self.gravity(q))
+        return spd_solve(M, tau - C @ as_vector(dq, "dq", N) - self.gravity(q))
 
 
 _MOVED = {"training": ("TrainingReport", "interval_loss", "train_gravity", "train_mass"),
