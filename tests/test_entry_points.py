@@ -1,4 +1,4 @@
-"""The names other code relies on (shared/DESIGN.md's public entry points) still import
+"""The names other code relies on (the design's public entry points) still import
 and keep their documented shapes, wherever the modules behind them have moved."""
 
 import inspect
