@@ -6,7 +6,13 @@ differences and a constant-velocity Kalman filter run on the same readings.
 Object: the landmark EKF's error after each of 20 detections with 1 cm depth
 noise, against a single back-projected detection.
 
-    python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3]
+Consistency of the joint filter that runs in the loop, against the simulator's
+truth: the NEES of the (q, dq) estimate averaged over --nees-runs seeded
+closed-loop runs, per 0.1 s window, against the two-sided 95 % chi-square band
+of that average; with the true model, and with the learned model while an
+unknown 2 kg payload is in the hand.
+
+    python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
 """
 
 from __future__ import annotations
@@ -15,10 +21,12 @@ import argparse
 
 import numpy as np
 from _record import add_record_option, record
+from scipy import stats
 
-from pandalab import kinematics, perception, robot
+from pandalab import control, kinematics, perception, robot
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.learning import pretrained
 from pandalab.sim import CameraConfig, PandaSim
 
 SIGMA_Q = 1e-3
@@ -99,10 +107,40 @@ def object_errors(model: PandaModel, seed: int, n_detections: int = 20) -> tuple
     return single, errors
 
 
+def nees_run(model, seconds: float, seed: int, payload: float) -> np.ndarray:
+    """NEES of the filter's (q, dq) estimate at every period of one closed-loop run,
+    PD + gravity on that estimate, ``payload`` [kg] in the hand (unknown to both)."""
+    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
+        sim.set_payload(payload)
+        joint_filter = JointFilter(sim.dt, SIGMA_Q, model=model)
+        nees = []
+        for _ in range(int(seconds / sim.dt)):
+            joint_filter.update(sim.read_joints().q)
+            q_hat, dq_hat = joint_filter.q, joint_filter.dq
+            error = np.r_[sim.q - q_hat, sim.dq - dq_hat]
+            nees.append(error @ np.linalg.solve(joint_filter.P, error))
+            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
+            sim.step(model.gravity(q_hat) + KP * (target - q_hat) - KD * dq_hat)
+            joint_filter.predict(sim.tau_commanded)
+    return np.array(nees)
+
+
+def nees_consistency(model, seconds: float, runs: int, payload: float) -> dict:
+    """The run-averaged NEES per 0.1 s window against its 95 % chi-square band."""
+    average = np.mean([nees_run(model, seconds, seed, payload) for seed in range(runs)], axis=0)
+    windows = average[: len(average) // 100 * 100].reshape(-1, 100).mean(axis=1)
+    dof = 2 * robot.N_JOINTS
+    low, high = (stats.chi2.ppf(p, dof * runs) / runs for p in (0.025, 0.975))
+    inside = float(np.mean((windows >= low) & (windows <= high)))
+    return {"band": [float(low), float(high)], "median_window_nees": float(np.median(windows)),
+            "fraction_of_windows_inside": inside, "runs": runs, "payload_kg": payload}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--nees-runs", type=int, default=20)
     add_record_option(parser)
     args = parser.parse_args()
     with PandaModel() as model:
@@ -133,6 +171,20 @@ def main() -> None:
                                          "ekf_after_5": 1e3 * errors[4],
                                          "ekf_after_20": 1e3 * errors[-1]})
         print("  target: <= 5 mm after <= 20 detections")
+
+        print(f"\nJoint filter consistency in the loop: NEES of (q, dq) averaged over "
+              f"{args.nees_runs} seeded runs of {args.seconds} s, per 0.1 s window "
+              "(target: inside the 95 % band in >= 90 % of windows)")
+        figures["joint_filter_nees"] = {}
+        for name, arm, payload in (("true model", model, 0.0),
+                                   ("learned model, unknown 2 kg payload",
+                                    control.CachedModel(pretrained.load()), 2.0)):
+            result = nees_consistency(arm, args.seconds, args.nees_runs, payload)
+            figures["joint_filter_nees"][name] = result
+            low, high = result["band"]
+            print(f"  {name:38s} median {result['median_window_nees']:10.1f}, band "
+                  f"[{low:.1f}, {high:.1f}], inside in "
+                  f"{100 * result['fraction_of_windows_inside']:.0f} % of windows")
     if args.record:
         record("bench_estimation", figures, options=vars(args), peers={
             "raw readings / finite differences, constant-velocity KF": "joint state baselines",
