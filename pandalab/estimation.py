@@ -257,12 +257,13 @@ class ReadingsFirstKalmanFilter(KalmanFilter):
     :math:`H` taken as slices: :math:`S = H P H^\top + R` is the leading block of
     :math:`P` plus :math:`R`, and :math:`P H^\top` is :math:`P`'s leading columns.
     Split in two, :meth:`innovation` then :meth:`correct`, it lets a gate use the
-    same :math:`S^{-1}` as the gain. ``H`` is fixed at construction.
+    same :math:`S^{-1}` as the gain. ``H`` is set at construction; an ``H`` put in
+    its place later makes :meth:`update` filterpy's general one.
     """
 
     def __init__(self, dim_x: int, dim_z: int, dim_u: int = 0):
         super().__init__(dim_x=dim_x, dim_z=dim_z, dim_u=dim_u)
-        self.H = np.eye(dim_z, dim_x)
+        self.H = self._readings_first = np.eye(dim_z, dim_x)
 
     def innovation(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``y = z - H x``, :math:`S` and :math:`S^{-1}` for readings ``z`` of shape (dim_z,)."""
@@ -284,7 +285,7 @@ class ReadingsFirstKalmanFilter(KalmanFilter):
 
     def update(self, z, R=None, H=None) -> None:
         """filterpy's update; with the filter's own ``R`` and ``H``, in slices."""
-        if z is None or R is not None or H is not None:
+        if z is None or R is not None or H is not None or self.H is not self._readings_first:
             super().update(z, R, H)
             return
         z = np.reshape(np.asarray(z, dtype=float), self.dim_z)

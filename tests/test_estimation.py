@@ -221,3 +221,19 @@ def test_the_joint_filters_update_is_filterpys(sigma_dq, rng):
             np.testing.assert_allclose(getattr(ours, name), getattr(reference, name),
                                        rtol=1e-10, atol=1e-15, err_msg=name)
         assert ours.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-10)
+
+
+def test_an_h_put_in_later_gets_filterpys_general_update(rng):
+    from filterpy.kalman import KalmanFilter
+
+    ours = JointFilter(1e-3, 1e-3).kf
+    reference = KalmanFilter(dim_x=14, dim_z=7, dim_u=7)
+    H = np.hstack([np.eye(7), 1e-3 * np.eye(7)])       # q + dt dq, not the first states
+    ours.H = H
+    for name in ("x", "F", "B", "Q", "P", "H", "R"):
+        setattr(reference, name, getattr(ours, name).copy())
+    z = rng.normal(0.0, 1e-3, 7)
+    ours.update(z)
+    reference.update(z.reshape(-1, 1))
+    np.testing.assert_allclose(ours.x, reference.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(ours.P, reference.P, rtol=1e-12, atol=1e-18)
