@@ -132,8 +132,8 @@ def nees_consistency(model, seconds: float, runs: int, payload: float) -> dict:
     dof = 2 * robot.N_JOINTS
     low, high = (stats.chi2.ppf(p, dof * runs) / runs for p in (0.025, 0.975))
     inside = float(np.mean((windows >= low) & (windows <= high)))
-    return {"band": [float(low), float(high)], "median_window_nees": float(np.median(windows)),
-            "fraction_of_windows_inside": inside, "runs": runs, "payload_kg": payload}
+    return {"median_window_nees": float(np.median(windows)),
+            "fraction_of_windows_inside": inside, "band_low": float(low), "band_high": float(high)}
 
 
 def main() -> None:
@@ -181,7 +181,7 @@ def main() -> None:
                                     control.CachedModel(pretrained.load()), 2.0)):
             result = nees_consistency(arm, args.seconds, args.nees_runs, payload)
             figures["joint_filter_nees"][name] = result
-            low, high = result["band"]
+            low, high = result["band_low"], result["band_high"]
             print(f"  {name:38s} median {result['median_window_nees']:10.1f}, band "
                   f"[{low:.1f}, {high:.1f}], inside in "
                   f"{100 * result['fraction_of_windows_inside']:.0f} % of windows")
