@@ -17,14 +17,7 @@ def _t(x):
     return torch.as_tensor(np.asarray(x), dtype=DT)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One torch thread, as the module docstring advises: two were 6x slower here
-    while another process kept the second core busy."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -73,11 +73,31 @@ def _carriers(transforms: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nda
     return W0 + c * W1 + s * W2, c * W2 - s * W1
 
 
+class _Snapshot:
+    """What :class:`GravityWeights` and :class:`MassWeights` share: taking the weights."""
+
+    @classmethod
+    def of(cls, net):
+        """The weights ``net`` holds now (a copy: later training does not reach it).
+
+        Raises
+        ------
+        ValueError
+            Unless ``net.structure == "kinematic"``.
+        """
+        return cls._build(net, [_copy(t) for t in cls._tensors(net)])
+
+    @classmethod
+    def _build(cls, net, arrays: list[np.ndarray]):
+        """The snapshot of ``net`` whose array fields are ``arrays``."""
+        return cls(*arrays)
+
+
 # --------------------------------------------------------------------------- #
 # Gravity
 # --------------------------------------------------------------------------- #
 @dataclass(frozen=True, eq=False)      # arrays: compared by identity
-class GravityWeights:
+class GravityWeights(_Snapshot):
     r"""A float64 snapshot of the weights of a ``"kinematic"`` GravityNet.
 
     What :meth:`~pandalab.learning.networks.GravityNet.forward` reads, copied into numpy.
@@ -100,27 +120,12 @@ class GravityWeights:
     moments: np.ndarray
     scale: np.ndarray
 
-    @classmethod
-    def of(cls, net: GravityNet) -> GravityWeights:
-        """The weights ``net`` holds now (a copy: later training does not reach it).
-
-        Raises
-        ------
-        ValueError
-            Unless ``net.structure == "kinematic"``.
-        """
-        return cls._build(net, [_copy(t) for t in cls._tensors(net)])
-
     @staticmethod
     def _tensors(net: GravityNet) -> tuple[Tensor, ...]:
         """The tensors behind the fields, in their order."""
         _require_kinematic(net)
         chain = net.chain
         return chain.transforms, chain.base, chain.moments, net.scale
-
-    @classmethod
-    def _build(cls, net: GravityNet, arrays: list[np.ndarray]) -> GravityWeights:
-        return cls(*arrays)
 
 
 def gravity(weights: GravityWeights, q: np.ndarray) -> np.ndarray:
@@ -150,7 +155,7 @@ def gravity(weights: GravityWeights, q: np.ndarray) -> np.ndarray:
 # Mass matrix
 # --------------------------------------------------------------------------- #
 @dataclass(frozen=True, eq=False)      # arrays: compared by identity
-class MassWeights:
+class MassWeights(_Snapshot):
     r"""A float64 snapshot of the weights of a ``"kinematic"`` MassNet.
 
     What :meth:`~pandalab.learning.networks.MassNet.forward` reads, copied into numpy.
@@ -176,17 +181,6 @@ class MassWeights:
     inertias: np.ndarray
     scale: np.ndarray
     eps: float
-
-    @classmethod
-    def of(cls, net: MassNet) -> MassWeights:
-        """The weights ``net`` holds now (a copy: later training does not reach it).
-
-        Raises
-        ------
-        ValueError
-            Unless ``net.structure == "kinematic"``.
-        """
-        return cls._build(net, [_copy(t) for t in cls._tensors(net)])
 
     @staticmethod
     def _tensors(net: MassNet) -> tuple[Tensor, ...]:
