@@ -61,7 +61,9 @@ parts:
           - file: appendix/api/learning-least-squares
           - file: appendix/api/learning-pretrained
           - file: appendix/api/perception
+          - file: appendix/api/consistency
           - file: appendix/api/estimation
+          - file: appendix/api/joint-ekf
           - file: appendix/api/collision
           - file: appendix/api/planning
           - file: appendix/api/trajectory

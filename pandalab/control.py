@@ -47,7 +47,7 @@ import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_spd_matrix, as_vector
-from pandalab._linalg import spd_solve
+from pandalab._linalg import spd_inverse, spd_solve
 from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
 from pandalab.estimation import friction_estimate
 
@@ -432,6 +432,12 @@ class AdaptiveController:
         return float(0.5 * s @ np.asarray(M) @ s + 0.5 * (self.m_hat - m_true) ** 2 / self.gamma)
 
 
+DERIVATIVE_STEP = 1e-5
+"""Step [rad] of :meth:`CachedModel.forward_dynamics_derivatives`' central differences:
+their truncation error (step squared) and rounding error (1e-16 over the step) are
+both near 1e-10 of the terms."""
+
+
 class CachedModel:
     r"""A slow model evaluated only when the arm has moved: the learned networks in a 1 kHz loop.
 
@@ -463,6 +469,7 @@ class CachedModel:
         self.tolerance = as_positive(tolerance, "tolerance", 0.1)
         self.refreshes = 0
         self._q: np.ndarray | None = None
+        self._derivatives_at: np.ndarray | None = None
         # One pass for both where the model offers it (LearnedModel: one network pass).
         self._mass_and_christoffel = getattr(
             model, "mass_and_christoffel", lambda q: (model.mass_matrix(q), model.christoffel(q)))
@@ -504,6 +511,53 @@ class CachedModel:
         M = self._terms(q)[0]
         bias = self.inverse_dynamics(q, dq, np.zeros(N))
         return spd_solve(M, as_vector(tau, "tau", N) - bias)
+
+    def forward_dynamics_derivatives(self, q, dq, tau
+                                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        r"""The forward dynamics and its first derivatives, as
+        :meth:`pandalab.dynamics.PandaModel.forward_dynamics_derivatives`.
+
+        With :math:`\ddot q = \hat M^{-1}(\tau - c - \hat G)`, :math:`c_i =
+        \hat\Gamma_{ijk}\dot q_j \dot q_k`:
+
+        .. math:: \frac{\partial \ddot q}{\partial \dot q} = -2\hat M^{-1}\hat C, \qquad
+                  \frac{\partial \ddot q}{\partial q_k} = -\hat M^{-1}\Big(
+                  \frac{\partial \hat M}{\partial q_k}\ddot q
+                  + \frac{\partial \hat\Gamma}{\partial q_k}(\dot q, \dot q)
+                  + \frac{\partial \hat G}{\partial q_k}\Big)
+
+        (:math:`\hat\Gamma` symmetric in its last two indices). The derivatives of
+        :math:`\hat M`, :math:`\hat\Gamma` and :math:`\hat G` in :math:`q` are central
+        differences of the model's own terms (step :data:`DERIVATIVE_STEP`), taken
+        where the terms were last computed and kept with them.
+        """
+        q, dq, tau = (as_vector(x, name, N) for x, name in ((q, "q"), (dq, "dq"), (tau, "tau")))
+        M, Gamma, G = self._terms(q)
+        dM, dGamma, dG = self._derivative_terms()
+        C = Gamma @ dq
+        M_inv = spd_inverse(M)
+        ddq = M_inv @ (tau - C @ dq - G)
+        # Column k: dM/dq_k ddq + dGamma/dq_k (dq, dq) + dG/dq_k.
+        torque_dq = np.einsum("ijk,j->ik", dM, ddq) + np.einsum("ijlk,j,l->ik", dGamma, dq, dq) + dG
+        return ddq, -M_inv @ torque_dq, -2.0 * M_inv @ C, M_inv
+
+    def _all_terms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r""":math:`\hat M`, :math:`\hat\Gamma` and :math:`\hat G` at ``q``, not cached."""
+        return (*self._mass_and_christoffel(q), self.model.gravity(q))
+
+    def _derivative_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r""":math:`\partial_k \hat M`, :math:`\partial_k \hat\Gamma`, :math:`\partial_k
+        \hat G` at the cached configuration, the last axis ``k``."""
+        if self._derivatives_at is not self._q:
+            h = DERIVATIVE_STEP
+            columns = [[(plus - minus) / (2 * h) for plus, minus in
+                        zip(self._all_terms(self._q + e), self._all_terms(self._q - e),
+                            strict=True)]
+                       for e in np.eye(N) * h]
+            self._derivatives = tuple(np.stack(part, axis=-1)
+                                      for part in zip(*columns, strict=True))
+            self._derivatives_at = self._q
+        return self._derivatives
 
 
 class EstimatedPayloadModel:

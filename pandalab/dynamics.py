@@ -316,6 +316,25 @@ class PandaModel:
         """
         return pin.aba(self._arm, self._arm_data, *self._state(("dq", "tau"), q, dq, tau))
 
+    def forward_dynamics_derivatives(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
+                                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        r"""The forward dynamics and its exact first derivatives (Pinocchio's analytical
+        derivatives of the articulated-body algorithm).
+
+        Returns
+        -------
+        ddq : ndarray, shape (7,)
+            :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2].
+        ddq_dq, ddq_dv : ndarray, shape (7, 7)
+            :math:`\partial \ddot q / \partial q` [1/s^2] and
+            :math:`\partial \ddot q / \partial \dot q` [1/s].
+        M_inv : ndarray, shape (7, 7)
+            :math:`\partial \ddot q / \partial \tau = M^{-1}` [1/(kg m^2)], symmetric.
+        """
+        q, dq, tau = self._state(("dq", "tau"), q, dq, tau)
+        ddq_dq, ddq_dv, M_inv = pin.computeABADerivatives(self._arm, self._arm_data, q, dq, tau)
+        return self._arm_data.ddq.copy(), ddq_dq.copy(), ddq_dv.copy(), M_inv.copy()
+
 
 def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq: np.ndarray,
                             tau: np.ndarray, payload_mass: float) -> np.ndarray:

@@ -1,0 +1,129 @@
+"""JointEKF: its F is the Jacobian of its own prediction, the learned model's
+derivatives are right, and the filter that runs in the loop is consistent."""
+
+import numpy as np
+import pytest
+
+from pandalab import consistency, control, robot
+from pandalab.dynamics import PandaModel
+from pandalab.joint_ekf import JointEKF
+from pandalab.sim import PandaSim
+
+SIGMA_Q = 1e-3
+KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
+KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
+
+
+@pytest.fixture(scope="module")
+def model():
+    with PandaModel() as m:
+        yield m
+
+
+def _state(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.r_[robot.Q_READY + rng.normal(0, 0.2, 7), rng.normal(0, 0.5, 7),
+                 rng.normal(0, 2.0, 7)]
+
+
+def _predicted_mean(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> np.ndarray:
+    f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], **kwargs)
+    f.kf.x[14:, 0] = x[14:]
+    f.predict(tau)
+    return f.kf.x[:, 0]
+
+
+@pytest.mark.parametrize("coulomb", [None, np.full(7, 0.3)])
+def test_F_is_the_jacobian_of_the_prediction(model, coulomb):
+    x, tau = _state(), np.linspace(-5, 5, 7)
+    f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], coulomb=coulomb)
+    f.kf.x[14:, 0] = x[14:]
+    f.predict(tau)
+    h = 1e-6
+    numeric = np.stack([(_predicted_mean(model, x + e, tau, coulomb=coulomb)
+                         - _predicted_mean(model, x - e, tau, coulomb=coulomb)) / (2 * h)
+                        for e in np.eye(21) * h], axis=1)
+    assert np.allclose(f.kf.F, numeric, rtol=1e-6, atol=1e-8)
+
+
+def test_learned_model_derivatives_match_the_terms_they_come_from(model):
+    """CachedModel's derivatives of the true model's terms are the analytical ones."""
+    cached = control.CachedModel(model)
+    q, dq, tau = _state()[:7], _state()[7:14], np.linspace(-5, 5, 7)
+    for ours, pinocchio in zip(cached.forward_dynamics_derivatives(q, dq, tau),
+                               model.forward_dynamics_derivatives(q, dq, tau), strict=True):
+        assert np.allclose(ours, pinocchio, rtol=1e-7, atol=1e-7 * np.abs(pinocchio).max())
+
+
+def test_pinocchio_derivatives_match_finite_differences(model):
+    q, dq, tau = _state()[:7], _state()[7:14], np.linspace(-5, 5, 7)
+    ddq, ddq_dq, ddq_dv, M_inv = model.forward_dynamics_derivatives(q, dq, tau)
+    h = 1e-6
+    for J, shift in ((ddq_dq, lambda e: (q + e, dq, tau)), (ddq_dv, lambda e: (q, dq + e, tau)),
+                     (M_inv, lambda e: (q, dq, tau + e))):
+        numeric = np.stack([(model.forward_dynamics(*shift(e)) - model.forward_dynamics(*shift(-e)))
+                            / (2 * h) for e in np.eye(7) * h], axis=1)
+        assert np.allclose(J, numeric, rtol=1e-5, atol=1e-6 * np.abs(J).max())
+    assert np.allclose(ddq, model.forward_dynamics(q, dq, tau))
+
+
+def _closed_loop_nees(model, seed: int, seconds: float, payload: float = 0.0, **kwargs):
+    """NEES of (q, dq) and the NIS at every period of one run, and the refusals."""
+    rng = np.random.default_rng(10_000 + seed)
+    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
+        sim.set_payload(payload)
+        f = JointEKF(sim.dt, SIGMA_Q, model=model, q0=sim.q + rng.normal(0, SIGMA_Q, 7),
+                     dq0=rng.normal(0, 0.01, 7), **kwargs)
+        nees, nis = [], []
+        for _ in range(int(seconds / sim.dt)):
+            f.update(sim.read_joints().q)
+            nis.append(f.nis)
+            nees.append(consistency.normalised_error(np.r_[sim.q - f.q, sim.dq - f.dq],
+                                                     f.P[:14, :14]))
+            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
+            sim.step(model.gravity(f.q) + KP * (target - f.q) - KD * f.dq)
+            f.predict(sim.tau_commanded)
+    return np.array(nees), np.array(nis), f.rejected
+
+
+def test_the_filter_in_the_loop_is_consistent_with_the_true_model(model):
+    """Run-averaged NEES of (q, dq) per 0.1 s window inside its 95 % band; NIS too."""
+    runs = [_closed_loop_nees(model, seed, 1.0, sigma_disturbance=0.0, disturbance_std=0.01)
+            for seed in range(8)]
+    nees = consistency.window_means(np.mean([r[0] for r in runs], axis=0), 100)
+    nis = consistency.window_means(np.mean([r[1] for r in runs], axis=0), 100)
+    assert consistency.fraction_inside(nees, consistency.chi2_band(14, len(runs))) >= 0.8
+    assert consistency.fraction_inside(nis, consistency.chi2_band(7, len(runs))) >= 0.9
+    assert sum(r[2] for r in runs) == 0            # the gate refused no good reading
+
+
+def test_disturbance_estimate_is_the_payloads_torque(model):
+    """Holding an unknown 1 kg still, d-hat converges to its gravity torque."""
+    with PandaSim(seed=3, joint_noise_std=SIGMA_Q) as sim:
+        sim.set_payload(1.0)
+        f = JointEKF(sim.dt, SIGMA_Q, model=model, disturbance_std=10.0, sigma_disturbance=1.0)
+        for _ in range(1500):
+            f.update(sim.read_joints().q)
+            sim.step(model.gravity(f.q) + KP * (robot.Q_READY - f.q) - KD * f.dq)
+            f.predict(sim.tau_commanded)
+        # M a + c + G + m (M_1 a + b_1) = tau: the arm's model misses d = -m b_1 at rest.
+        payload_torque = -model.payload_dynamics(robot.Q_READY, np.zeros(7))[1]
+        assert np.allclose(f.disturbance_estimate, payload_torque, atol=0.05 * np.abs(
+            payload_torque).max())
+
+
+def test_bad_input_is_refused_by_name(model):
+    with pytest.raises(ValueError, match="forward_dynamics_derivatives"):
+        JointEKF(1e-3, SIGMA_Q, model=object())
+    with pytest.raises(ValueError, match="sigma_q"):
+        JointEKF(1e-3, -1.0, model=model)
+    with pytest.raises(ValueError, match="disturbance_std"):
+        JointEKF(1e-3, SIGMA_Q, model=model, disturbance_std=0.0)
+    with pytest.raises(ValueError, match="tau"):
+        JointEKF(1e-3, SIGMA_Q, model=model).predict(np.full(7, np.nan))
+
+
+def test_without_the_disturbance_state_it_has_14_states(model):
+    f = JointEKF(1e-3, SIGMA_Q, model=model, disturbance=False)
+    f.predict(model.gravity(robot.Q_READY))
+    assert f.P.shape == (14, 14) and np.all(f.disturbance_estimate == 0)
