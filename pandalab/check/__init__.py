@@ -9,8 +9,8 @@ is truthy when the answer is right, so a solution cell can ``assert`` it.
 
 The checkers are grouped by the book's chapters (:mod:`pandalab.check.modeling`,
 :mod:`~pandalab.check.learning`, :mod:`~pandalab.check.perception`,
-:mod:`~pandalab.check.control`, :mod:`~pandalab.check.integration`) and all
-importable from here. Each is
+:mod:`~pandalab.check.filtering`, :mod:`~pandalab.check.control`,
+:mod:`~pandalab.check.integration`) and all importable from here. Each is
 registered in :data:`EXERCISES` with its kind: ``"compute"`` (a number, a
 vector, a matrix) or ``"why"`` (predict, explain or diagnose: a choice among
 stated options, each with its explanation).
@@ -23,7 +23,7 @@ True
 'compute'
 """
 
-from pandalab.check import control, integration, learning, modeling, perception
+from pandalab.check import control, filtering, integration, learning, modeling, perception
 from pandalab.check._results import (
     EXERCISE_TAG,
     EXERCISES,
@@ -34,6 +34,7 @@ from pandalab.check._results import (
     exercise,
 )
 from pandalab.check.control import *  # noqa: F403
+from pandalab.check.filtering import *  # noqa: F403
 from pandalab.check.integration import *  # noqa: F403
 from pandalab.check.learning import *  # noqa: F403
 from pandalab.check.modeling import *  # noqa: F403
@@ -41,4 +42,4 @@ from pandalab.check.perception import *  # noqa: F403
 
 __all__ = ["EXERCISES", "EXERCISE_TAG", "SOLUTION_TAG", "CheckResult", "choice", "compare",
            "exercise", *modeling.__all__, *learning.__all__, *perception.__all__,
-           *control.__all__, *integration.__all__]
+           *filtering.__all__, *control.__all__, *integration.__all__]
