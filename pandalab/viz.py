@@ -952,3 +952,52 @@ def plot_mass_estimate(runs, true_mass, *, band: float = 0.05, ax: Axes | None =
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     return ax
+
+
+def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "NEES",
+                     title: str | None = None) -> Axes:
+    r"""Run-averaged NEES (or NIS) per window, one line per filter, with its
+    :math:`\chi^2` band shaded (:func:`pandalab.consistency.chi2_band`).
+
+    Parameters
+    ----------
+    t : array_like, shape (W,)
+        Time of each window [s] (its centre, say).
+    series : mapping of str to array_like, shape (W,)
+        Legend label to the filter's windowed average.
+    band : (float, float)
+        The band's ends, low and high: a consistent filter's average stays inside.
+    ax : matplotlib Axes, optional
+        Where to draw; a new figure when None.
+    ylabel, title : str
+        The y label (logarithmic axis) and an optional title.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> ax = plot_consistency([0.05, 0.15], {"filter": [13.0, 15.0]}, (10.6, 17.9))
+    >>> ax.get_yscale(), len(ax.lines)
+    ('log', 1)
+    """
+    t = np.asarray(t, dtype=float)
+    low, high = (float(v) for v in band)
+    if not 0 < low < high:
+        raise ValueError(f"band must be (low, high) with 0 < low < high, got {band}")
+    ax = _new_axes(ax)
+    ax.axhspan(low, high, color="0.5", alpha=0.2, lw=0, label="95 % band")
+    for label, values in series.items():
+        values = np.asarray(values, dtype=float)
+        if values.shape != t.shape:
+            raise ValueError(f"series {label!r} must have shape {t.shape}, got {values.shape}")
+        ax.plot(t, values, "o-", ms=3, label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("$t$ [s]")
+    ax.set_ylabel(ylabel)
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    legend_above(ax, ncol=min(len(series) + 1, 4))
+    return ax
