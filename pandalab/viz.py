@@ -955,7 +955,7 @@ def plot_mass_estimate(runs, true_mass, *, band: float = 0.05, ax: Axes | None =
 
 
 def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "NEES",
-                     title: str | None = None) -> Axes:
+                     title: str | None = None, log: bool = True) -> Axes:
     r"""Run-averaged NEES (or NIS) per window, one line per filter, with its
     :math:`\chi^2` band shaded (:func:`pandalab.consistency.chi2_band`).
 
@@ -970,7 +970,9 @@ def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "
     ax : matplotlib Axes, optional
         Where to draw; a new figure when None.
     ylabel, title : str
-        The y label (logarithmic axis) and an optional title.
+        The y label and an optional title.
+    log : bool
+        A logarithmic y axis (default), for a NEES that may be orders of magnitude off.
 
     Returns
     -------
@@ -993,7 +995,8 @@ def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "
         if values.shape != t.shape:
             raise ValueError(f"series {label!r} must have shape {t.shape}, got {values.shape}")
         ax.plot(t, values, "o-", ms=3, label=label)
-    ax.set_yscale("log")
+    if log:
+        ax.set_yscale("log")
     ax.set_xlabel("$t$ [s]")
     ax.set_ylabel(ylabel)
     if title is not None:

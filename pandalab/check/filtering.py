@@ -50,7 +50,7 @@ def scalar_kalman_gain(answer, P_prior: float, R: float) -> CheckResult:
     if P_prior <= 0 or R <= 0:
         raise ValueError(f"P_prior and R must be > 0, got {P_prior} and {R}")
     expected = P_prior / (P_prior + R)
-    return _with_hints(answer, expected, "the gain K", [
+    return _with_hints(answer, expected, "gain K", [
         (P_prior / R, "S is the variance of the innovation y = z − H x⁻, which holds both "
                       "the prediction's error and the reading's noise: S = P⁻ + R, not R"),
         (R / (P_prior + R), "that is 1 − K, the weight of the prediction; K weighs the "
@@ -76,7 +76,7 @@ def nees_band(answer, dof: int, runs: int, level: float = 0.95) -> CheckResult:
     one_sided = stats.chi2.ppf([1.0 - level, level], total) / runs
     spread = stats.norm.ppf(1.0 - tail) * np.sqrt(2.0 * dof / runs)
     normal = np.array([dof - spread, dof + spread])
-    result = _with_hints(answer, expected, "the band (low, high)", [
+    result = _with_hints(answer, expected, "band (low, high)", [
         (undivided, "those are the quantiles of the sum N ε̄ ~ χ²(N n); the average "
                     "ε̄ is that sum divided by N: divide both ends by N"),
         (one_run, "that is the band of one run, χ²(n); the average over N runs "
@@ -85,7 +85,7 @@ def nees_band(answer, dof: int, runs: int, level: float = 0.95) -> CheckResult:
                     "0.975 quantiles, not 0.05 and 0.95"),
     ], rtol=1e-4)
     if not result and answer is not None and _matches(answer, normal, 0.05):
-        return CheckResult(False, "the band (low, high): that is the normal approximation, "
+        return CheckResult(False, "band (low, high): that is the normal approximation, "
                                   "n ± 1.96 √(2n/N), close but not the χ² quantiles that "
                                   "scipy.stats.chi2.ppf gives")
     return result
