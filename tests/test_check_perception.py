@@ -169,3 +169,32 @@ def test_configuration_is_free_explains_the_fingers_straddling_the_wall():
                                                           wall_size).message
     assert "no answer yet" in check.configuration_is_free(None, q, wall_centre,
                                                           wall_size).message
+
+
+# ------------------------------------------------- the landmark filter's covariance
+
+def test_ellipsoid_quantile_names_the_one_dimensional_threshold_and_the_box():
+    assert check.ellipsoid_quantile(7.8147, 3, 0.95)
+    one_d = check.ellipsoid_quantile(1.96**2, 3, 0.95)
+    assert not one_d and "one-dimensional" in one_d.message
+    assert "box" in check.ellipsoid_quantile(3 * 1.96**2, 3, 0.95).message
+    assert "square root" in check.ellipsoid_quantile(np.sqrt(7.8147), 3, 0.95).message
+    assert "no answer yet" in check.ellipsoid_quantile(None).message
+
+
+def test_bias_floor_std_names_an_inverted_pixel_size_and_a_square_root_of_n():
+    args = (0.4, 0.45, 144.85)
+    assert check.bias_floor_std(0.4 * 0.45 / 144.85, *args)
+    assert "z/f_x" in check.bias_floor_std(0.4 * 144.85 / 0.45, *args).message
+    assert "angle" in check.bias_floor_std(0.4 / 144.85, *args).message
+    assert "average away" in check.bias_floor_std(0.4 * 0.45 / 144.85 / np.sqrt(20),
+                                                  *args).message
+
+
+def test_overconfidence_fix_accepts_the_bias_state_and_explains_every_other():
+    assert check.EXERCISES["overconfidence_fix"] == "why"
+    assert check.overconfidence_fix("b") and check.overconfidence_fix("B")
+    for wrong in "acd":
+        result = check.overconfidence_fix(wrong)
+        assert not result and len(result.message) > 40
+    assert "no answer yet" in check.overconfidence_fix(None).message

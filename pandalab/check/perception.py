@@ -9,14 +9,17 @@ and explains a wrong answer.
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
 from pandalab import collision, kinematics, perception, planning, robot
 from pandalab.check._results import CheckResult, choice, compare, exercise
 from pandalab.estimation import JointFilter
 
 __all__ = [
+    "bias_floor_std",
     "camera_projection",
     "configuration_is_free",
+    "ellipsoid_quantile",
     "finite_difference_noise",
     "grasp_position",
     "ik_family",
@@ -27,6 +30,7 @@ __all__ = [
     "manipulability",
     "min_jerk_duration",
     "nis_diagnosis",
+    "overconfidence_fix",
     "pixel_chromaticity",
     "rrt_connect_checks",
 ]
@@ -195,6 +199,66 @@ def landmark_error_floor(answer) -> CheckResult:
              "is biased.",
     }
     return choice(answer, "b", options, "why the error does not fall")
+
+
+@exercise("compute")
+def ellipsoid_quantile(answer, dof: int = 3, level: float = 0.95) -> CheckResult:
+    r"""Exercise: the threshold :math:`c` of the ``level`` ellipsoid
+    :math:`e^\top P^{-1} e \le c` of a ``dof``-dimensional Gaussian estimate: the
+    ``level`` quantile of :math:`\chi^2(\text{dof})`."""
+    expected = float(stats.chi2.ppf(level, dof))
+    return _compare_with_hints(answer, expected, "the ellipsoid's threshold", [
+        (stats.norm.ppf(0.5 + level / 2) ** 2, "that is the one-dimensional threshold "
+         "(±1.96 σ squared); in 3-D the squared distance e'P⁻¹e sums three squared "
+         "standard normals, a chi-square with 3 degrees of freedom"),
+        (dof * stats.norm.ppf(0.5 + level / 2) ** 2, "a box of ±1.96 σ per axis is not the "
+         "ellipsoid: take the chi-square quantile of the sum, stats.chi2.ppf(level, dof)"),
+        (float(stats.chi2.ppf(1 - level, dof)), "that quantile leaves 95 % above it; "
+         "the ellipsoid holds the estimate with probability level: chi2.ppf(level, dof)"),
+        (np.sqrt(expected), "that is the threshold's square root, a distance in "
+                            "standard deviations; the threshold bounds e'P⁻¹e, a square"),
+    ], rtol=1e-3, atol=0.0)
+
+
+@exercise("compute")
+def bias_floor_std(answer, sigma_bias_pixel: float, depth: float, fx: float) -> CheckResult:
+    r"""Exercise: the standard deviation [m] of the object's estimate across the optical
+    axis that no number of views near one another can go below, when every detection
+    shares a centroid error of standard deviation ``sigma_bias_pixel`` [px], at
+    ``depth`` [m] with focal length ``fx`` [px]: :math:`\sigma_b z / f_x`."""
+    expected = sigma_bias_pixel * depth / fx
+    return _compare_with_hints(answer, expected, "the floor's standard deviation", [
+        (sigma_bias_pixel * fx / depth, "a pixel at depth z spans z/f_x metres, not "
+                                        "f_x/z: multiply by the depth, divide by f_x"),
+        (sigma_bias_pixel / fx, "that is the angle [rad]; times the depth it is a "
+                                "distance [m]"),
+        (expected / np.sqrt(20), "dividing by √n is what a shared error does not allow: "
+                                 "it is the same in every detection, so it does not "
+                                 "average away"),
+    ], rtol=1e-6, atol=1e-12)
+
+
+@exercise("why")
+def overconfidence_fix(answer) -> CheckResult:
+    """Exercise: the landmark filter's 95 % ellipsoid holds the truth in far fewer than
+    95 % of the runs after 20 detections, and its error stays at a few millimetres:
+    which change makes its covariance mean what it says?"""
+    options = {
+        "a": "A larger R makes every detection count for less, but they still count as "
+             "independent: P still shrinks as 1/n, only from higher up. After enough "
+             "detections the ellipsoid is again smaller than the error that does not "
+             "average away, and the runs fall outside again.",
+        "b": "The error that every detection shares is a quantity of its own: as a state "
+             "b beside p, with z = h(p) + b + w, the filter knows that n detections "
+             "cannot tell p from b better than the views differ, so P stops shrinking "
+             "near the bias's size, as the error does, and the ellipsoid covers it.",
+        "c": "Q > 0 would say the box moves: P would grow between detections whether or "
+             "not anything is shared, and the filter would forget old detections, which "
+             "for a box at rest are as good as new ones.",
+        "d": "More detections make it worse: P keeps shrinking as 1/n while the error "
+             "stays where the shared part puts it, so the coverage falls further.",
+    }
+    return choice(answer, "b", options, "what makes the covariance honest")
 
 
 # ------------------------------------------------------- kinematics and inverse kinematics
