@@ -112,6 +112,14 @@ class PointMassPayload:
         return (pin.crba(self._unit, self._unit_data, q),
                 pin.rnea(self._unit, self._unit_data, q, dq, np.zeros(N)))
 
+    def _inverse_dynamics_derivatives(self, q, dq, ddq
+                                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        r"""The kilogram's inverse dynamics :math:`u = M_1\ddot q + b_1` [N m/kg] and its
+        derivatives :math:`\partial u/\partial q`, :math:`\partial u/\partial \dot q` and
+        :math:`M_1 = \partial u/\partial \ddot q` (Pinocchio's analytical RNEA derivatives)."""
+        u_q, u_dq, M_1 = pin.computeRNEADerivatives(self._unit, self._unit_data, q, dq, ddq)
+        return self._unit_data.tau.copy(), u_q.copy(), u_dq.copy(), M_1.copy()
+
 
 class PandaModel:
     r"""Rigid-body dynamics of the Panda with its identified inertials.

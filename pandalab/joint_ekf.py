@@ -3,10 +3,14 @@ r"""An extended Kalman filter of the arm's state and of the torque its model mis
 :class:`JointEKF` estimates :math:`x = [q, \dot q, d] \in \mathbb{R}^{21}` from noisy
 encoder readings, where :math:`d` is a joint-torque disturbance: whatever the
 robot's model does not explain (an unknown payload, friction, the learned
-model's error). Its prediction is the simulator's own semi-implicit Euler step of
+model's error). Optionally a 22nd state is the mass :math:`m` of a point mass at
+the grasp point (a payload of unknown mass), which the prediction carries
+through the arm's equations, :math:`(M + m M_1)\,a = \tau + d - c - G - m\,b_1`
+(:class:`~pandalab.dynamics.PointMassPayload`); :math:`d` then holds only what
+the model misses besides it. Its prediction is the simulator's own semi-implicit Euler step of
 the model's forward dynamics under the commanded torque plus :math:`d`,
 
-.. math:: a = f(q, \dot q, \tau + d), \quad \dot q^+ = \dot q + \Delta t\, a, \quad
+.. math:: a = f(q, \dot q, \tau + d; m), \quad \dot q^+ = \dot q + \Delta t\, a, \quad
           q^+ = q + \Delta t\, \dot q^+, \quad d^+ = d + w, \quad
           w \sim N(0, \sigma_d^2 \Delta t\, I),
 
@@ -20,7 +24,9 @@ and its covariance propagates with the Jacobian of that step at the estimate,
           A_{\dot q} = \frac{\partial a}{\partial \dot q}, \;
           M^{-1} = \frac{\partial a}{\partial \tau},
 
-:math:`P^- = F P F^\top + Q`. The model supplies the derivatives
+:math:`P^- = F P F^\top + Q` (with the mass state, :math:`F` has one more row and
+column: the mass is constant, and :math:`\partial a/\partial m = -(M + mM_1)^{-1}
+(M_1 a + b_1)`). The model supplies the derivatives
 (``forward_dynamics_derivatives``: Pinocchio's analytical ones for
 :class:`~pandalab.dynamics.PandaModel`, those of the cached learned terms for
 :class:`~pandalab.control.CachedModel`). The readings are the first seven states,
@@ -37,7 +43,9 @@ from __future__ import annotations
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_std, as_vector
+from pandalab._checks import as_float_in, as_positive, as_std, as_vector
+from pandalab._linalg import spd_inverse
+from pandalab.dynamics import PointMassPayload
 from pandalab.estimation import (
     FRICTION_SMOOTHING_ESTIMATE,
     MAX_REJECTIONS,
@@ -51,6 +59,10 @@ N = robot.N_JOINTS
 GATE_FALSE_ALARM = 1e-6
 """Probability that the default gate refuses a good reading: about one in a
 thousand seconds of readings at 1 kHz."""
+
+
+MAX_PAYLOAD = 10.0
+"""Largest payload mass the filter's mass state may take [kg]."""
 
 
 class JointEKF:
@@ -76,6 +88,14 @@ class JointEKF:
         Prior standard deviation of the disturbance [N m] (its prior mean is 0).
     disturbance : bool
         Whether the filter has the disturbance state (21 states) or not (14).
+    payload_std : float, optional
+        When given, the filter has a payload-mass state (one more), with prior
+        mean 0 and this standard deviation [kg], in (0, 10]. After each update
+        the mass estimate is projected on [0, :data:`MAX_PAYLOAD`] (a negative
+        mass would make :math:`M + mM_1` indefinite).
+    sigma_payload : float
+        Random-walk intensity of the mass [kg/sqrt(s)]: keeps the filter from
+        settling on a linearisation taken far from the true mass.
     q0, dq0 : ndarray, shape (7,), optional
         Initial estimate (default: the ready pose at rest), with standard
         deviations ``sigma_q`` and ``sigma_dq0``.
@@ -117,7 +137,8 @@ class JointEKF:
     def __init__(self, dt: float, sigma_q: float, *, model, sigma_acc: float = 1e-4,
                  sigma_disturbance: float = 1.0, disturbance_std=1.0, disturbance: bool = True,
                  q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
-                 sigma_dq0: float = 0.01, coulomb=None, gate: float | None = None):
+                 sigma_dq0: float = 0.01, coulomb=None, gate: float | None = None,
+                 payload_std: float | None = None, sigma_payload: float = 0.0):
         if not hasattr(model, "forward_dynamics_derivatives"):
             raise ValueError(f"model must offer forward_dynamics_derivatives(q, dq, tau); a "
                              f"{type(model).__name__} does not (wrap it in "
@@ -128,7 +149,11 @@ class JointEKF:
         self.sigma_acc = as_positive(sigma_acc, "sigma_acc", 1e4, allow_zero=True)
         self.sigma_disturbance = as_positive(sigma_disturbance, "sigma_disturbance", 1e3,
                                              allow_zero=True)
-        self.n = 3 * N if disturbance else 2 * N
+        self.sigma_payload = as_positive(sigma_payload, "sigma_payload", MAX_PAYLOAD,
+                                         allow_zero=True)
+        self._d = slice(2 * N, 3 * N) if disturbance else slice(2 * N, 2 * N)
+        self._m = None if payload_std is None else self._d.stop      # index of the mass
+        self.n = self._d.stop + (payload_std is not None)
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         self.gate = gate_threshold(N, GATE_FALSE_ALARM) if gate is None else as_positive(
             gate, "gate", 1e6)
@@ -141,6 +166,10 @@ class JointEKF:
             as_vector(prior[-1], "disturbance_std", N)
             if np.any(prior[-1] <= 0):
                 raise ValueError(f"disturbance_std must be > 0, got {disturbance_std}")
+        if payload_std is not None:
+            prior.append([as_float_in(payload_std, "payload_std", 0.0, MAX_PAYLOAD, "kg",
+                                      open_lower=True)])
+            self._payload = PointMassPayload()
         self.kf = ReadingsFirstKalmanFilter(dim_x=self.n, dim_z=N)
         self.kf.x = np.r_[q0, dq0, np.zeros(self.n - 2 * N)].reshape(-1, 1)
         self.kf.P = np.diag(np.concatenate(prior) ** 2)
@@ -154,7 +183,10 @@ class JointEKF:
         dt, Q = self.dt, np.zeros((self.n, self.n))
         B = np.vstack([dt**2 * np.eye(N), dt * np.eye(N)])
         Q[:2 * N, :2 * N] = B @ B.T * self.sigma_acc**2
-        Q[2 * N:, 2 * N:] = np.eye(self.n - 2 * N) * self.sigma_disturbance**2 * dt
+        size = self._d.stop - self._d.start
+        Q[self._d, self._d] = np.eye(size) * self.sigma_disturbance**2 * dt
+        if self._m is not None:
+            Q[self._m, self._m] = self.sigma_payload**2 * dt
         return Q
 
     @property
@@ -170,11 +202,17 @@ class JointEKF:
     @property
     def disturbance_estimate(self) -> np.ndarray:
         """Estimated joint-torque disturbance [N m], shape (7,) (zeros without the state)."""
-        return self.kf.x[2 * N:, 0].copy() if self.n > 2 * N else np.zeros(N)
+        return self.kf.x[self._d, 0] + 0.0 if self._d.stop > 2 * N else np.zeros(N)
+
+    @property
+    def payload_estimate(self) -> float:
+        """Estimated payload mass [kg] (0 without the mass state)."""
+        return 0.0 if self._m is None else float(self.kf.x[self._m, 0])
 
     @property
     def P(self) -> np.ndarray:
-        """Covariance of ``[q, dq, d]`` (or ``[q, dq]``), shape (21, 21) or (14, 14)."""
+        """Covariance of the state ``[q, dq, d, m]`` (without the states the filter
+        was built without), shape (n, n): the leading (14, 14) block is ``[q, dq]``'s."""
         return self.kf.P.copy()
 
     def predict(self, tau: np.ndarray) -> None:
@@ -183,27 +221,52 @@ class JointEKF:
         x, dt = self.kf.x[:, 0], self.dt
         # The estimate may overshoot a limit by noise; the model is queried inside them.
         q = np.clip(x[:N], self.limits.q_min, self.limits.q_max)
-        dq, d = x[N:2 * N], x[2 * N:]
-        if d.size:
-            tau = tau + d
+        dq = x[N:2 * N]
+        if self._d.stop > 2 * N:
+            tau = tau + x[self._d]
         if self.coulomb is not None:
             tau = tau - friction_estimate(self.coulomb, dq)
-        a, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau)
-        if self.coulomb is not None:
-            slope = self.coulomb / FRICTION_SMOOTHING_ESTIMATE / np.cosh(
-                dq / FRICTION_SMOOTHING_ESTIMATE) ** 2
-            A_dq = A_dq - M_inv * slope
+        a, columns = self._acceleration_and_derivatives(q, dq, tau)
         dq_next = dq + dt * a
-        self.kf.x = np.r_[x[:N] + dt * dq_next, dq_next, d].reshape(-1, 1)
-        F = self._jacobian(A_q, A_dq, M_inv)
+        self.kf.x = np.r_[x[:N] + dt * dq_next, dq_next, x[2 * N:]].reshape(-1, 1)
+        F = self._jacobian(columns)
         self.kf.F = F
         self.kf.P = F @ self.kf.P @ F.T + self.kf.Q
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
 
-    def _jacobian(self, A_q: np.ndarray, A_dq: np.ndarray, M_inv: np.ndarray) -> np.ndarray:
-        """:math:`F`, the Jacobian of one semi-implicit Euler step."""
-        dt, eye, F = self.dt, np.eye(N), np.eye(self.n)
-        velocity = np.hstack([dt * A_q, eye + dt * A_dq, dt * M_inv][: self.n // N])
+    def _acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
+        """:math:`a` and its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m)]``."""
+        if self._m is None:
+            a, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau)
+            columns = [A_q, A_dq + self._friction_slope(dq, M_inv)]
+            return a, columns + [M_inv] * (self._d.stop > 2 * N)
+        # With a mass m at the grasp point, u = M_1 a + b_1 per kilogram:
+        # M a + c + G = tau - m u, so a is the arm's forward dynamics at tau - m u,
+        # and implicitly (M + m M_1) da = M (arm's da at fixed torque) - m du.
+        m = float(self.kf.x[self._m, 0])
+        M = self.model.mass_matrix(q)
+        M_1, b_1 = self._payload._dynamics(q, dq)
+        L = spd_inverse(M + m * M_1)
+        a = L @ (tau - self.model.inverse_dynamics(q, dq, np.zeros(N)) - m * b_1)
+        u, u_q, u_dq, _ = self._payload._inverse_dynamics_derivatives(q, dq, a)
+        _, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau - m * u)
+        columns = [L @ (M @ A_q - m * u_q),
+                   L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
+        return a, columns + [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]]
+
+    def _friction_slope(self, dq: np.ndarray, M_inv: np.ndarray) -> np.ndarray | float:
+        r"""The compensated friction's part of :math:`A_{\dot q}`."""
+        if self.coulomb is None:
+            return 0.0
+        smoothing = FRICTION_SMOOTHING_ESTIMATE
+        return -M_inv * (self.coulomb / smoothing / np.cosh(dq / smoothing) ** 2)
+
+    def _jacobian(self, columns: list[np.ndarray]) -> np.ndarray:
+        """:math:`F`, the Jacobian of one semi-implicit Euler step, from the
+        acceleration's derivatives in the states (``columns``)."""
+        dt, F = self.dt, np.eye(self.n)
+        velocity = dt * np.hstack(columns)
+        velocity[:, N:2 * N] += np.eye(N)
         F[N:2 * N] = velocity
         F[:N, :N] += dt * velocity[:, :N]          # q+ = q + dt dq+
         F[:N, N:] = dt * velocity[:, N:]
@@ -226,4 +289,6 @@ class JointEKF:
             return False
         self._rejected_in_row = 0
         self.kf.correct(z, y, S, S_inv)
+        if self._m is not None:
+            self.kf.x[self._m, 0] = min(max(self.kf.x[self._m, 0], 0.0), MAX_PAYLOAD)
         return True

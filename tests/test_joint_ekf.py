@@ -21,29 +21,47 @@ def model():
 
 
 def _state(seed: int = 0) -> np.ndarray:
+    """[q, dq, d, m]: a configuration, velocities, a disturbance and a mass."""
     rng = np.random.default_rng(seed)
     return np.r_[robot.Q_READY + rng.normal(0, 0.2, 7), rng.normal(0, 0.5, 7),
-                 rng.normal(0, 2.0, 7)]
+                 rng.normal(0, 2.0, 7), 1.5]
 
 
-def _predicted_mean(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> np.ndarray:
+def _layout(x: np.ndarray, disturbance: bool = True, payload_std=None, **_) -> np.ndarray:
+    """The entries of ``[q, dq, d, m]`` that a filter built with these options has."""
+    keep = list(range(14)) + list(range(14, 21)) * disturbance + [21] * bool(payload_std)
+    return x[keep]
+
+
+def _predicted(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> JointEKF:
+    """The filter at ``x`` (its state) after one prediction."""
     f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], **kwargs)
     f.kf.x[14:, 0] = x[14:]
     f.predict(tau)
-    return f.kf.x[:, 0]
+    return f
 
 
-@pytest.mark.parametrize("coulomb", [None, np.full(7, 0.3)])
-def test_F_is_the_jacobian_of_the_prediction(model, coulomb):
-    x, tau = _state(), np.linspace(-5, 5, 7)
-    f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], coulomb=coulomb)
-    f.kf.x[14:, 0] = x[14:]
-    f.predict(tau)
+KINDS = {"disturbance": {}, "disturbance and compensated friction": {"coulomb": np.full(7, 0.3)},
+         "disturbance and mass": {"payload_std": 1.0},
+         "mass alone": {"payload_std": 1.0, "disturbance": False},
+         "neither": {"disturbance": False}}
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("cached", [False, True])
+def test_F_is_the_jacobian_of_the_prediction(model, kind, cached):
+    arm = control.CachedModel(model, tolerance=0.1) if cached else model
+    kwargs = KINDS[kind]
+    x, tau = _layout(_state(), **kwargs), np.linspace(-5, 5, 7)
+    f = _predicted(arm, x, tau, **kwargs)
     h = 1e-6
-    numeric = np.stack([(_predicted_mean(model, x + e, tau, coulomb=coulomb)
-                         - _predicted_mean(model, x - e, tau, coulomb=coulomb)) / (2 * h)
-                        for e in np.eye(21) * h], axis=1)
-    assert np.allclose(f.kf.F, numeric, rtol=1e-6, atol=1e-8)
+    numeric = np.stack([(_predicted(arm, x + e, tau, **kwargs).kf.x[:, 0]
+                         - _predicted(arm, x - e, tau, **kwargs).kf.x[:, 0]) / (2 * h)
+                        for e in np.eye(len(x)) * h], axis=1)
+    # A cached model's terms are constant within its tolerance: its prediction's
+    # differences see none of their change in q, the model's derivatives do.
+    columns = slice(7, None) if cached else slice(None)
+    assert np.allclose(f.kf.F[:, columns], numeric[:, columns], rtol=1e-6, atol=1e-8)
 
 
 def test_learned_model_derivatives_match_the_terms_they_come_from(model):
@@ -127,3 +145,28 @@ def test_without_the_disturbance_state_it_has_14_states(model):
     f = JointEKF(1e-3, SIGMA_Q, model=model, disturbance=False)
     f.predict(model.gravity(robot.Q_READY))
     assert f.P.shape == (14, 14) and np.all(f.disturbance_estimate == 0)
+
+
+def test_mass_state_finds_an_unknown_payload(model):
+    """With the true model, the mass state converges on the 2 kg in the hand."""
+    with PandaSim(seed=0, joint_noise_std=SIGMA_Q) as sim:
+        sim.set_payload(2.0)
+        f = JointEKF(sim.dt, SIGMA_Q, model=model, payload_std=1.5, sigma_payload=0.3,
+                     sigma_disturbance=0.0, disturbance_std=0.01)
+        for _ in range(1000):
+            f.update(sim.read_joints().q)
+            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
+            sim.step(model.gravity(f.q) + KP * (target - f.q) - KD * f.dq)
+            f.predict(sim.tau_commanded)
+    assert abs(f.payload_estimate - 2.0) < 0.05
+    assert abs(f.payload_estimate - 2.0) < 4 * np.sqrt(f.P[21, 21])
+
+
+def test_mass_estimate_stays_physical(model):
+    """A reading that pulls the mass below 0 leaves it at 0 (projection)."""
+    f = JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.0)
+    f.kf.P[21, :7] = f.kf.P[:7, 21] = 1e-4             # the mass correlated with q
+    f.update(robot.Q_READY - 3e-3)
+    assert f.payload_estimate == 0.0
+    with pytest.raises(ValueError, match="payload_std"):
+        JointEKF(1e-3, SIGMA_Q, model=model, payload_std=20.0)
