@@ -426,14 +426,15 @@ class _PickAndPlace:
                 if landmark is None:
                     return False              # nothing at the view's centre: next view
                 continue
-            T_camera = kinematics.fk(self.joint_filter.q, "camera")
+            # The camera's pose from the joint estimate, and that estimate's uncertainty.
+            q_hat, P_q = self.joint_filter.q, self.joint_filter.P[:7, :7]
+            T_camera = kinematics.fk(q_hat, "camera")
             if landmark is None:
-                p0 = perception.back_project(detection.u, detection.v, detection.depth,
-                                             image.K, T_camera)
-                landmark = LandmarkFilter(p0, sigma_p0=0.05, sigma_pixel=1.0,
-                                          sigma_depth=max(self.options.depth_noise_std, 1e-3))
+                landmark = LandmarkFilter.from_detection(
+                    detection, image.K, T_camera, q=q_hat, P_q=P_q, sigma_p0=0.05,
+                    sigma_pixel=1.0, sigma_depth=max(self.options.depth_noise_std, 1e-3))
             else:
-                landmark.update(detection, image.K, T_camera)
+                landmark.update(detection, image.K, T_camera, q=q_hat, P_q=P_q)
         top = landmark.p
         self.object_estimate = top - np.array([0.0, 0.0, OBJECT_SIZE[2] / 2])
         return True
