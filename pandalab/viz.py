@@ -1004,3 +1004,79 @@ def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "
     ax.grid(alpha=0.3, which="both")
     legend_above(ax, ncol=min(len(series) + 1, 4))
     return ax
+
+
+def plot_error_and_bound(n, error, bound, *, ax: Axes | None = None,
+                         title: str | None = None) -> Axes:
+    r"""An estimate's error beside the bound its covariance claims, against the number
+    of measurements fused, on a log axis.
+
+    ``error`` [m] is :math:`\|\hat p - p\|` after each of the ``n`` counts, ``bound``
+    [m] the longest semi-axis of the filter's 95 % ellipsoid,
+    :math:`\sqrt{\chi^2_{3,0.95}\,\lambda_{\max}(P)}`: where the error is above it,
+    the truth lies outside the ellipsoid whichever way the error points. Both are
+    plotted in mm.
+
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> ax = plot_error_and_bound([1, 2], [3e-3, 2e-3], [6e-3, 4e-3])
+    >>> ax.get_yscale(), len(ax.lines)
+    ('log', 2)
+    """
+    n = np.asarray(n, dtype=float)
+    error, bound = (np.asarray(v, dtype=float) for v in (error, bound))
+    if error.shape != n.shape or bound.shape != n.shape:
+        raise ValueError(f"error and bound must have the shape of n, {n.shape}, got "
+                         f"{error.shape} and {bound.shape}")
+    ax = _new_axes(ax)
+    ax.semilogy(n, 1e3 * error, "o-", ms=3, label=r"error $\|\hat p - p\|$")
+    ax.semilogy(n, 1e3 * bound, "--", label="95 % ellipsoid's longest semi-axis")
+    ax.set_xlabel("detections fused")
+    ax.set_ylabel("[mm]")
+    if title is not None:
+        ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    return ax
+
+
+def plot_coverage(n, fractions, band, *, ax: Axes | None = None, level: float = 0.95) -> Axes:
+    r"""Fraction of runs whose truth lies inside the filter's ``level`` ellipsoid, one
+    line per filter, against the number of measurements fused, beside the band a
+    consistent filter's fraction stays in (shaded).
+
+    Parameters
+    ----------
+    n : array_like, shape (N,)
+        Measurements fused.
+    fractions : mapping of str to array_like, shape (N,)
+        Legend label to the fraction of runs inside, in [0, 1].
+    band : (float, float)
+        The binomial band's ends (e.g. ``scipy.stats.binom.ppf([0.025, 0.975], runs,
+        level) / runs``).
+
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> ax = plot_coverage([1, 2], {"EKF": [0.9, 0.95]}, (0.88, 1.0))
+    >>> len(ax.lines)
+    2
+    """
+    n = np.asarray(n, dtype=float)
+    low, high = (float(v) for v in band)
+    if not 0 <= low <= high <= 1:
+        raise ValueError(f"band must be (low, high) with 0 <= low <= high <= 1, got {band}")
+    ax = _new_axes(ax)
+    ax.axhspan(100 * low, 100 * high, color="0.5", alpha=0.2, lw=0,
+               label="consistent filter's band")
+    ax.axhline(100 * level, color="0.3", lw=0.8)
+    for label, values in fractions.items():
+        values = np.asarray(values, dtype=float)
+        if values.shape != n.shape:
+            raise ValueError(f"fractions {label!r} must have shape {n.shape}, got "
+                             f"{values.shape}")
+        ax.plot(n, 100 * values, "o-", ms=3, label=label)
+    ax.set_xlabel("detections fused")
+    ax.set_ylabel(f"runs inside the {100 * level:.0f} % ellipsoid [%]")
+    ax.set_ylim(0, 105)
+    ax.grid(alpha=0.3)
+    legend_above(ax, ncol=min(len(fractions) + 1, 4))
+    return ax
