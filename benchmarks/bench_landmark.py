@@ -8,8 +8,9 @@ it). The same detections then go through
 
 * the old filter: the landmark EKF of the position alone, its default noise, the
   camera pose taken as exact;
-* the EKF: the pose's uncertainty from the joint filter's covariance, the error all
-  detections share as a state, the detection noise measured below;
+* the EKF with the pose's uncertainty from the joint filter's covariance and the
+  detection noise measured below, three ways: without the error that all detections
+  share, with its variance added to every detection's R, and with it as a state;
 * the UKF: the same model in filterpy's unscented filter.
 
 For each: the error after 1/5/10/20 detections (median over runs; and the largest
@@ -34,7 +35,13 @@ from scipy import stats
 
 from pandalab import kinematics, perception, task
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import JointFilter, LandmarkFilter, UnscentedLandmarkFilter
+from pandalab.estimation import (
+    SHARED_BIAS_DEPTH,
+    SHARED_BIAS_PIXEL,
+    JointFilter,
+    LandmarkFilter,
+    UnscentedLandmarkFilter,
+)
 from pandalab.sim import CameraConfig, PandaSim
 
 SIGMA_Q = 1e-3
@@ -44,12 +51,17 @@ SETTLE = 150            # control periods at each pose before its picture
 CHECKPOINTS = (1, 5, 10, 20)
 CHI2_95 = float(stats.chi2.ppf(0.95, 3))
 NOISE = {"sigma_pixel": 0.25, "sigma_depth": 0.0013}   # one detection's own [px], [m]
+NO_BIAS = {"sigma_bias_pixel": 0.0, "sigma_bias_depth": 0.0}
+INFLATED = {"sigma_pixel": float(np.hypot(NOISE["sigma_pixel"], SHARED_BIAS_PIXEL)),
+            "sigma_depth": float(np.hypot(NOISE["sigma_depth"], SHARED_BIAS_DEPTH)), **NO_BIAS}
 FILTERS = {
-    "old filter (p only, pose exact)": (LandmarkFilter, {"sigma_bias_pixel": 0.0,
-                                                          "sigma_bias_depth": 0.0}, False),
+    "old filter (p only, pose exact)": (LandmarkFilter, NO_BIAS, False),
+    "EKF, pose, no bias": (LandmarkFilter, {**NOISE, **NO_BIAS}, True),
+    "EKF, pose, bias added to R": (LandmarkFilter, INFLATED, True),
     "EKF (pose + shared bias)": (LandmarkFilter, NOISE, True),
     "UKF (pose + shared bias)": (UnscentedLandmarkFilter, NOISE, True),
 }
+CALIBRATED = ("EKF (pose + shared bias)", "UKF (pose + shared bias)")
 
 
 def scan(model: PandaModel, seed: int, depth_noise: float, n: int = 20) -> dict:
@@ -155,7 +167,7 @@ def main() -> None:
     figures["coverage_band_pct"] = [100 * low, 100 * high]
 
     print("\nFrom a wide prior: the region's centre, 10 cm (no first back-projection)")
-    for name in list(FILTERS)[1:]:
+    for name in CALIBRATED:
         cls, noise, pose = FILTERS[name]
         results = [run_filter(r, cls, noise, pose, prior=(centre, 0.1)) for r in runs]
         E = np.array([r[0][:5] for r in results])

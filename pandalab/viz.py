@@ -1011,11 +1011,11 @@ def plot_error_and_bound(n, error, bound, *, ax: Axes | None = None,
     r"""An estimate's error beside the bound its covariance claims, against the number
     of measurements fused, on a log axis.
 
-    ``error`` [m] is :math:`\|\hat p - p\|` after each of the ``n`` counts, ``bound``
-    [m] the longest semi-axis of the filter's 95 % ellipsoid,
-    :math:`\sqrt{\chi^2_{3,0.95}\,\lambda_{\max}(P)}`: where the error is above it,
-    the truth lies outside the ellipsoid whichever way the error points. Both are
-    plotted in mm.
+    ``error`` [m] is :math:`\|e\| = \|\hat p - p\|` after each of the ``n`` counts,
+    ``bound`` [m] the radius of the filter's 95 % ellipsoid along the error,
+    :math:`\sqrt{\chi^2_{3,0.95} / (u^\top P^{-1} u)}` with :math:`u = e/\|e\|`: the
+    error is above it exactly when :math:`e^\top P^{-1} e > \chi^2_{3,0.95}`, the
+    truth outside the ellipsoid. Both are plotted in mm.
 
     >>> import matplotlib
     >>> matplotlib.use("Agg")
@@ -1030,7 +1030,7 @@ def plot_error_and_bound(n, error, bound, *, ax: Axes | None = None,
                          f"{error.shape} and {bound.shape}")
     ax = _new_axes(ax)
     ax.semilogy(n, 1e3 * error, "o-", ms=3, label=r"error $\|\hat p - p\|$")
-    ax.semilogy(n, 1e3 * bound, "--", label="95 % ellipsoid's longest semi-axis")
+    ax.semilogy(n, 1e3 * bound, "--", label="95 % ellipsoid along the error")
     ax.set_xlabel("detections fused")
     ax.set_ylabel("[mm]")
     if title is not None:
