@@ -6,11 +6,13 @@ differences and a constant-velocity Kalman filter run on the same readings.
 Object: the landmark EKF's error after each of 20 detections with 1 cm depth
 noise, against a single back-projected detection.
 
-Consistency of the joint filter that runs in the loop, against the simulator's
+Consistency of the joint filters that run in the loop, against the simulator's
 truth: the NEES of the (q, dq) estimate averaged over --nees-runs seeded
 closed-loop runs, per 0.1 s window, against the two-sided 95 % chi-square band
-of that average; with the true model, and with the learned model while an
-unknown 2 kg payload is in the hand.
+of that average, and the NIS of the readings against its band; for the baseline
+JointFilter and for JointEKF, with the true model, and with the learned model
+while an unknown 2 kg payload is in the hand. Each filter's initial estimate is
+drawn from its own prior.
 
     python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
 """
@@ -21,11 +23,11 @@ import argparse
 
 import numpy as np
 from _record import add_record_option, record
-from scipy import stats
 
-from pandalab import control, kinematics, perception, robot
+from pandalab import consistency, control, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.joint_ekf import SETTINGS, JointEKF
 from pandalab.learning import pretrained
 from pandalab.sim import CameraConfig, PandaSim
 
@@ -107,33 +109,76 @@ def object_errors(model: PandaModel, seed: int, n_detections: int = 20) -> tuple
     return single, errors
 
 
-def nees_run(model, seconds: float, seed: int, payload: float) -> np.ndarray:
-    """NEES of the filter's (q, dq) estimate at every period of one closed-loop run,
-    PD + gravity on that estimate, ``payload`` [kg] in the hand (unknown to both)."""
+EKF_SETTINGS = {"true model": SETTINGS["true"],
+                "learned model, unknown 2 kg payload": SETTINGS["learned"]}
+
+
+def make_filter(kind: str, model, dt: float, q: np.ndarray, rng: np.random.Generator,
+                ekf_settings: dict):
+    """The filter ``kind`` ("JointFilter" or "JointEKF"), its initial estimate drawn
+    from its own prior about the true state ``q`` (at rest)."""
+    q0 = q + rng.normal(0.0, SIGMA_Q, robot.N_JOINTS)
+    if kind == "JointFilter":       # prior velocity std 0.1 rad/s
+        return JointFilter(dt, SIGMA_Q, model=model, q0=q0,
+                           dq0=rng.normal(0.0, 0.1, robot.N_JOINTS))
+    return JointEKF(dt, SIGMA_Q, model=model, q0=q0,
+                    dq0=rng.normal(0.0, 0.01, robot.N_JOINTS), **ekf_settings)
+
+
+def nees_run(kind: str, model, seconds: float, seed: int, payload: float,
+             ekf_settings: dict) -> tuple[np.ndarray, np.ndarray, int]:
+    """NEES of the filter's (q, dq) estimate and NIS of its readings at every period
+    of one closed-loop run, PD + gravity on that estimate, ``payload`` [kg] in the
+    hand (unknown to both); and the readings its gate refused."""
+    rng = np.random.default_rng(10_000 + seed)
     with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
         sim.set_payload(payload)
-        joint_filter = JointFilter(sim.dt, SIGMA_Q, model=model)
-        nees = []
+        joint_filter = make_filter(kind, model, sim.dt, sim.q, rng, ekf_settings)
+        nees, nis = [], []
         for _ in range(int(seconds / sim.dt)):
-            joint_filter.update(sim.read_joints().q)
+            z = sim.read_joints().q
+            nis.append(joint_filter.mahalanobis2(z))
+            joint_filter.update(z)
             q_hat, dq_hat = joint_filter.q, joint_filter.dq
-            error = np.r_[sim.q - q_hat, sim.dq - dq_hat]
-            nees.append(error @ np.linalg.solve(joint_filter.P, error))
+            nees.append(consistency.normalised_error(np.r_[sim.q - q_hat, sim.dq - dq_hat],
+                                                     joint_filter.P[:14, :14]))
             target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
             sim.step(model.gravity(q_hat) + KP * (target - q_hat) - KD * dq_hat)
             joint_filter.predict(sim.tau_commanded)
-    return np.array(nees)
+    return np.array(nees), np.array(nis), joint_filter.rejected
 
 
-def nees_consistency(model, seconds: float, runs: int, payload: float) -> dict:
-    """The run-averaged NEES per 0.1 s window against its 95 % chi-square band."""
-    average = np.mean([nees_run(model, seconds, seed, payload) for seed in range(runs)], axis=0)
-    windows = average[: len(average) // 100 * 100].reshape(-1, 100).mean(axis=1)
-    dof = 2 * robot.N_JOINTS
-    low, high = (stats.chi2.ppf(p, dof * runs) / runs for p in (0.025, 0.975))
-    inside = float(np.mean((windows >= low) & (windows <= high)))
-    return {"median_window_nees": float(np.median(windows)),
-            "fraction_of_windows_inside": inside, "band_low": float(low), "band_high": float(high)}
+def nees_consistency(kind: str, model, seconds: float, runs: int, payload: float,
+                     ekf_settings: dict) -> dict:
+    """The run-averaged NEES and NIS per 0.1 s window against their 95 % chi-square
+    bands, and the readings refused by the gate in all runs."""
+    results = [nees_run(kind, model, seconds, seed, payload, ekf_settings)
+               for seed in range(runs)]
+    nees, nis = (consistency.window_means(np.mean([r[i] for r in results], axis=0), 100)
+                 for i in (0, 1))
+    low, high = consistency.chi2_band(2 * robot.N_JOINTS, runs)
+    return {"median_window_nees": float(np.median(nees)),
+            "fraction_of_windows_inside": consistency.fraction_inside(nees, (low, high)),
+            "band_low": low, "band_high": high,
+            "nis_fraction_inside": consistency.fraction_inside(
+                nis, consistency.chi2_band(robot.N_JOINTS, runs)),
+            "readings_refused": int(sum(r[2] for r in results))}
+
+
+def pick_and_place_errors(joint_filter: str, seeds: int) -> dict:
+    """Estimation errors of the joint filter along default pick and places, and what
+    the task made of them (medians over ``seeds`` runs)."""
+    rows = []
+    for seed in range(seeds):
+        result = task.pick_and_place([0.45, -0.2], 0.8, seed=seed, joint_filter=joint_filter)
+        log = result.log
+        rows.append((1e3 * rms(log.q_est - log.q), rms(log.dq_est - log.dq), result.success,
+                     1e3 * result.placement_error_m, result.mass_estimate_kg,
+                     result.wall_time_s / result.sim_time_s))
+    q, dq, success, placement, mass, wall = zip(*rows, strict=True)
+    return {"q_rms_mrad": float(np.median(q)), "dq_rms_rad_s": float(np.median(dq)),
+            "successes": int(sum(success)), "placement_error_mm": float(np.median(placement)),
+            "mass_estimate_kg": float(np.median(mass)), "wall_over_sim": float(np.median(wall))}
 
 
 def main() -> None:
@@ -141,6 +186,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--nees-runs", type=int, default=20)
+    parser.add_argument("--pick-and-place-seeds", type=int, default=3)
     add_record_option(parser)
     args = parser.parse_args()
     with PandaModel() as model:
@@ -176,15 +222,31 @@ def main() -> None:
               f"{args.nees_runs} seeded runs of {args.seconds} s, per 0.1 s window "
               "(target: inside the 95 % band in >= 90 % of windows)")
         figures["joint_filter_nees"] = {}
-        for name, arm, payload in (("true model", model, 0.0),
-                                   ("learned model, unknown 2 kg payload",
-                                    control.CachedModel(pretrained.load()), 2.0)):
-            result = nees_consistency(arm, args.seconds, args.nees_runs, payload)
-            figures["joint_filter_nees"][name] = result
-            low, high = result["band_low"], result["band_high"]
-            print(f"  {name:38s} median {result['median_window_nees']:10.1f}, band "
-                  f"[{low:.1f}, {high:.1f}], inside in "
-                  f"{100 * result['fraction_of_windows_inside']:.0f} % of windows")
+        learned = control.CachedModel(pretrained.load())
+        for case, arm, payload in (("true model", model, 0.0),
+                                   ("learned model, unknown 2 kg payload", learned, 2.0)):
+            for kind in ("JointFilter", "JointEKF"):
+                result = nees_consistency(kind, arm, args.seconds, args.nees_runs, payload,
+                                          EKF_SETTINGS[case])
+                figures["joint_filter_nees"][f"{case}: {kind}"] = result
+                print(f"  {case + ': ' + kind:48s} median {result['median_window_nees']:9.1f}, "
+                      f"band [{result['band_low']:.1f}, {result['band_high']:.1f}], inside "
+                      f"{100 * result['fraction_of_windows_inside']:3.0f} % of windows; NIS "
+                      f"inside {100 * result['nis_fraction_inside']:3.0f} %; gate refused "
+                      f"{result['readings_refused']} readings")
+        print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
+              f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
+              "missing disturbance state cost")
+        print(f"  {'joint filter':14s} {'q RMS [mrad]':>13s} {'dq RMS [rad/s]':>15s} "
+              f"{'placed':>7s} {'placement [mm]':>15s} {'m-hat [kg]':>11s} {'wall/sim':>9s}")
+        figures["pick_and_place"] = {}
+        for name in ("kalman", "ekf"):
+            row = pick_and_place_errors(name, args.pick_and_place_seeds)
+            figures["pick_and_place"][name] = row
+            print(f"  {name:14s} {row['q_rms_mrad']:13.3f} {row['dq_rms_rad_s']:15.4f} "
+                  f"{row['successes']:4d}/{args.pick_and_place_seeds:<2d} "
+                  f"{row['placement_error_mm']:15.1f} {row['mass_estimate_kg']:11.3f} "
+                  f"{row['wall_over_sim']:9.2f}")
     if args.record:
         record("bench_estimation", figures, options=vars(args), peers={
             "raw readings / finite differences, constant-velocity KF": "joint state baselines",

@@ -61,6 +61,19 @@ GATE_FALSE_ALARM = 1e-6
 thousand seconds of readings at 1 kHz."""
 
 
+SETTINGS = {
+    "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01,
+             "payload_std": 1.5, "sigma_payload": 0.3},
+    "learned": {"sigma_disturbance": 0.03, "disturbance_std": 0.5,
+                "payload_std": 1.5, "sigma_payload": 0.3},
+}
+"""Keyword arguments of :class:`JointEKF` for each arm model (``"true"``:
+:class:`~pandalab.dynamics.PandaModel`, ``"learned"``: the shipped networks), chosen
+on the closed-loop Monte Carlo of ``benchmarks/bench_estimation.py``: the true
+model misses almost nothing (a constant disturbance with a tight prior), the
+learned one some N m that change with the configuration; with either, an unknown
+payload's mass is a state of its own."""
+
 MAX_PAYLOAD = 10.0
 """Largest payload mass the filter's mass state may take [kg]."""
 
@@ -205,6 +218,11 @@ class JointEKF:
         return self.kf.x[self._d, 0] + 0.0 if self._d.stop > 2 * N else np.zeros(N)
 
     @property
+    def has_payload_state(self) -> bool:
+        """Whether the filter estimates a payload mass (built with ``payload_std``)."""
+        return self._m is not None
+
+    @property
     def payload_estimate(self) -> float:
         """Estimated payload mass [kg] (0 without the mass state)."""
         return 0.0 if self._m is None else float(self.kf.x[self._m, 0])
@@ -214,6 +232,24 @@ class JointEKF:
         """Covariance of the state ``[q, dq, d, m]`` (without the states the filter
         was built without), shape (n, n): the leading (14, 14) block is ``[q, dq]``'s."""
         return self.kf.P.copy()
+
+    def reset_payload(self, mass: float, std: float) -> None:
+        """Restart the mass state at ``mass`` [kg] with standard deviation ``std`` [kg],
+        uncorrelated with the rest: when the hand grasps or lets go of an object.
+
+        Raises
+        ------
+        ValueError
+            Without the mass state, or for a mass outside [0, :data:`MAX_PAYLOAD`] or a
+            std outside (0, :data:`MAX_PAYLOAD`].
+        """
+        if not self.has_payload_state:
+            raise ValueError("this JointEKF has no payload-mass state (build it with "
+                             "payload_std=...)")
+        self.kf.x[self._m, 0] = as_float_in(mass, "mass", 0.0, MAX_PAYLOAD, "kg")
+        std = as_float_in(std, "std", 0.0, MAX_PAYLOAD, "kg", open_lower=True)
+        self.kf.P[self._m, :] = self.kf.P[:, self._m] = 0.0
+        self.kf.P[self._m, self._m] = std**2
 
     def predict(self, tau: np.ndarray) -> None:
         """Propagate one period under the commanded torque ``tau`` [N m], shape (7,)."""
@@ -292,3 +328,8 @@ class JointEKF:
         if self._m is not None:
             self.kf.x[self._m, 0] = min(max(self.kf.x[self._m, 0], 0.0), MAX_PAYLOAD)
         return True
+
+    def mahalanobis2(self, q_measured: np.ndarray) -> float:
+        r"""The NIS a reading would have, :math:`y^\top S^{-1} y` (the filter is unchanged)."""
+        y, _, S_inv = self.kf.innovation(as_vector(q_measured, "q_measured", N))
+        return float(y @ S_inv @ y)

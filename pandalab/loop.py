@@ -48,9 +48,10 @@ class RobotSoftware:
         The law; an adaptive one's ``m_hat`` is the filter's payload input.
     dt : float
         Control period [s], in (0, 0.1].
-    joint_filter : JointFilter, optional
-        Filters the readings and predicts with the commanded torque; without one
-        the controller gets the last reading as it is.
+    joint_filter : JointFilter or JointEKF, optional
+        Filters the readings and predicts with the commanded torque (and, if it
+        carries the payload, the controller's mass estimate); without one the
+        controller gets the last reading as it is.
 
     Attributes
     ----------
@@ -82,9 +83,10 @@ class RobotSoftware:
         self.reference_samples: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         """``(q_d, dq_d, ddq_d)`` of every period of the motion, shapes (K, 7)."""
         # A filter that predicts with control.EstimatedPayloadModel (the older way)
-        # reads m-hat from the controller itself: it gets no payload input.
-        self._payload_input = not isinstance(getattr(joint_filter, "model", None),
-                                             EstimatedPayloadModel)
+        # reads m-hat from the controller itself, and one that does not carry the
+        # payload (JointEKF estimates its own): neither gets the payload input.
+        self._payload_input = (getattr(joint_filter, "carry_payload", False) and not isinstance(
+            getattr(joint_filter, "model", None), EstimatedPayloadModel))
 
     def follow(self, trajectory, duration: float | None = None) -> None:
         """Track ``trajectory`` from its start, held at its end, for ``duration`` [s]
@@ -121,8 +123,10 @@ class RobotSoftware:
         prediction and the next period."""
         tau = self.controller.command(self.q, self.dq, *self.reference)
         if self.joint_filter is not None:
-            payload = getattr(self.controller, "m_hat", 0.0) if self._payload_input else 0.0
-            self.joint_filter.predict(tau, payload)
+            if self._payload_input:
+                self.joint_filter.predict(tau, getattr(self.controller, "m_hat", 0.0))
+            else:
+                self.joint_filter.predict(tau)
         self.k += 1
         return tau
 
@@ -173,8 +177,8 @@ class RunLog:
         The true joint state (for evaluation and replays).
     q_d, dq_d : ndarray, shape (K, 7)
         The reference.
-    q_est : ndarray, shape (K, 7)
-        What the controller was given as q (reading or filter estimate).
+    q_est, dq_est : ndarray, shape (K, 7)
+        What the controller was given as q and dq (reading or filter estimate).
     tau : ndarray, shape (K, 7)
         The commanded (clipped) torque [N m].
     m_hat : ndarray, shape (K,)
@@ -193,6 +197,7 @@ class RunLog:
     q_d: np.ndarray
     dq_d: np.ndarray
     q_est: np.ndarray
+    dq_est: np.ndarray
     tau: np.ndarray
     m_hat: np.ndarray
     V: np.ndarray | None = field(default=None)
@@ -256,7 +261,7 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     steps = _steps(trajectory, duration, sim.dt)
     q_d, dq_d = (r[:steps] for r in software.reference_samples[:2])
     t = np.arange(steps) * sim.dt
-    log = {k: np.empty((steps, N)) for k in ("q", "dq", "q_est", "tau")}
+    log = {k: np.empty((steps, N)) for k in ("q", "dq", "q_est", "dq_est", "tau")}
     m_hat = np.zeros(steps)
     record_v = truth is not None and isinstance(controller, AdaptiveController)
     V = np.empty(steps) if record_v else None
@@ -265,13 +270,13 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         reading = sim.read_joints()
         if reading is None and joint_filter is None and software.q is None:
             reading = first_reading(sim)
-        q, _ = software.estimate(reading)
+        q, dq = software.estimate(reading)
         stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error,
                                                        getattr(sim, "t", None))
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
-                                     log["tau"], m_hat, V, _stack(recorded)), k,
-                              stopped)
+                                     log["dq_est"], log["tau"], m_hat, V, _stack(recorded)),
+                              k, stopped)
         log["q"][k], log["dq"][k] = sim.q, sim.dq
         if record is not None:
             recorded.append(record())
@@ -280,10 +285,10 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
                                        q_d[k], dq_d[k])
         tau = software.command()
         m_hat[k] = getattr(controller, "m_hat", 0.0)
-        log["q_est"][k], log["tau"][k] = q, tau
+        log["q_est"][k], log["dq_est"][k], log["tau"][k] = q, dq, tau
         sim.step(tau)
-    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["tau"], m_hat, V,
-                  _stack(recorded))
+    return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["dq_est"], log["tau"],
+                  m_hat, V, _stack(recorded))
 
 
 def _stack(recorded: list | None) -> np.ndarray | None:
@@ -295,6 +300,6 @@ def _stack(recorded: list | None) -> np.ndarray | None:
 def _truncated(log: RunLog, k: int, stopped: str) -> RunLog:
     """The first ``k`` rows of ``log`` (those that ran), with the reason it stopped."""
     rows = {name: getattr(log, name)[:k] for name in
-            ("t", "q", "dq", "q_d", "dq_d", "q_est", "tau", "m_hat")}
+            ("t", "q", "dq", "q_d", "dq_d", "q_est", "dq_est", "tau", "m_hat")}
     return RunLog(**rows, V=None if log.V is None else log.V[:k],
                   recorded=None if log.recorded is None else log.recorded[:k], stopped=stopped)

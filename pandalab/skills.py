@@ -28,6 +28,12 @@ from pandalab.sim import PandaSim
 
 _FINGER_TOLERANCE = 0.004   # a finger closer than this inside the object's half width: empty
 
+PAYLOAD_PRIOR_STD = 1.5
+"""A joint filter's prior on the mass of a just-grasped object [kg] (its mean: 0)."""
+
+EMPTY_HAND_STD = 0.01
+"""A joint filter's uncertainty in the payload once the hand has let go [kg]."""
+
 
 class Skills:
     """The motion skills of the arm on one simulated world.
@@ -37,7 +43,9 @@ class Skills:
     sim : PandaSim
         The world; its time step is the control period.
     controller : pandalab.control.AdaptiveController
-    joint_filter : pandalab.estimation.JointFilter
+    joint_filter : pandalab.estimation.JointFilter or pandalab.joint_ekf.JointEKF
+        A filter with a payload-mass state is told when the hand grasps (the mass is
+        unknown again) and lets go (it is zero).
     checker : pandalab.collision.CollisionChecker
         The robot's map, for IK solutions and plans.
     rng : numpy.random.Generator
@@ -197,6 +205,7 @@ class Skills:
                                    f"{2e3 * self.sim.fingers:.0f} mm, narrower than the "
                                    f"{1e3 * width:.0f} mm object")
         self.held_width = width
+        self._payload_changed(0.0, PAYLOAD_PRIOR_STD)
 
     def release(self) -> None:
         """Open the hand; from that instant the model carries no payload (keeping the
@@ -205,7 +214,12 @@ class Skills:
         self.controller.m_hat = 0.0
         self.held_width = None
         self.sim.open_gripper()
+        self._payload_changed(0.0, EMPTY_HAND_STD)
         self.hold(0.3)
+
+    def _payload_changed(self, mass: float, std: float) -> None:
+        if getattr(self.joint_filter, "has_payload_state", False):
+            self.joint_filter.reset_payload(mass, std)
 
     def _check_held(self) -> None:
         if self.sim.fingers < self.held_width / 2 - _FINGER_TOLERANCE:

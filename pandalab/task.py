@@ -38,14 +38,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pandalab import collision, control, kinematics, loop, perception, robot
+from pandalab import collision, control, joint_ekf, kinematics, loop, perception, robot
 from pandalab import planning as planning  # the skills' planner, as task.planning
 from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel
 from pandalab.errors import TaskAbortedError
 from pandalab.estimation import JointFilter, LandmarkFilter
 from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
-from pandalab.skills import Skills
+from pandalab.skills import EMPTY_HAND_STD, Skills
 
 OBJECT_REGION_X = (0.40, 0.60)
 """Where the object may stand, x [m]."""
@@ -135,6 +135,11 @@ class TaskOptions:
         Faults injected into the simulated robot (dropped or spiking readings,
         lost or occluded frames, a mass change or a slip after lift-off, weaker
         motors); what they did is in ``PickPlaceResult.faults``.
+    joint_filter : {"kalman", "ekf"}
+        The joint filter: :class:`~pandalab.estimation.JointFilter`, which takes
+        the controller's mass estimate as an input, or
+        :class:`~pandalab.joint_ekf.JointEKF` with its disturbance and mass states
+        (:data:`pandalab.joint_ekf.SETTINGS` for the model).
     gui : bool
         Show PyBullet's window.
     """
@@ -152,6 +157,7 @@ class TaskOptions:
     rated_payload: float = robot.RATED_PAYLOAD_KG
     object_friction: float = 1.0
     faults: Faults | None = None
+    joint_filter: str = "kalman"
     gui: bool = False
 
     def __post_init__(self):
@@ -163,6 +169,7 @@ class TaskOptions:
                                  + (" (or None)" if name == "friction_compensation" else ""))
         as_choice(self.model, "model", ("learned", "true"))
         as_choice(self.friction, "friction", ("dry", "none"))
+        as_choice(self.joint_filter, "joint_filter", ("kalman", "ekf"))
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
@@ -195,9 +202,10 @@ class PhaseTiming:
 class TaskLog:
     """Time series of a pick and place, one row per control period.
 
-    ``object_position``, ``object_quaternion`` (xyzw) and ``fingers`` (the opening of
-    each finger [m]) are the simulator's truth, kept for the
-    replay and for grading; the pipeline decided on its own readings.
+    ``q``, ``dq``, ``object_position``, ``object_quaternion`` (xyzw) and ``fingers``
+    (the opening of each finger [m]) are the simulator's truth, kept for the replay
+    and for grading; the pipeline decided on its own readings, and on ``q_est``,
+    ``dq_est``, the joint filter's estimates.
     """
 
     t: np.ndarray
@@ -209,6 +217,9 @@ class TaskLog:
     object_position: np.ndarray
     object_quaternion: np.ndarray
     phase: np.ndarray            # index into PHASES of each row
+    dq: np.ndarray
+    q_est: np.ndarray
+    dq_est: np.ndarray
 
 
 @dataclass
@@ -364,10 +375,8 @@ class _PickAndPlace:
             self.model, self.sim.dt, gamma=options.adaptation_gain, m_max=2 * options.rated_payload,
             adapt=False, rest_speed=0.01,
             coulomb=robot.coulomb_friction_levels() if _compensates(options) else None)
-        self.joint_filter = JointFilter(
-            self.sim.dt, max(options.joint_noise_std, 1e-5), sigma_acc=2.0,
-            q0=loop.first_reading(self.sim).q,
-            gate=OUTLIER_GATE, model=self.model, coulomb=self.controller.coulomb)
+        self.joint_filter = _joint_filter(options, self.model, self.controller.coulomb,
+                                          self.sim.dt, loop.first_reading(self.sim).q)
         self.checker = collision.CollisionChecker()
         self.checker.add_box(WALL_CENTRE, WALL_SIZE)
         self.skills = Skills(self.sim, self.controller, self.joint_filter, self.checker,
@@ -541,7 +550,8 @@ def _task_log(motions: list[tuple[str, loop.RunLog]], dt: float) -> TaskLog:
     if not motions:
         empty = np.empty((0, robot.N_JOINTS))
         return TaskLog(np.empty(0), empty, empty, empty, np.empty(0), np.empty(0),
-                       np.empty((0, 3)), np.empty((0, 4)), np.empty(0, dtype=int))
+                       np.empty((0, 3)), np.empty((0, 4)), np.empty(0, dtype=int), empty,
+                       empty, empty)
     t0 = np.cumsum([0.0] + [log.t[-1] + dt for _, log in motions[:-1]])
     cat = np.concatenate
     recorded = cat([log.recorded for _, log in motions])
@@ -551,7 +561,9 @@ def _task_log(motions: list[tuple[str, loop.RunLog]], dt: float) -> TaskLog:
                    cat([log.tau for _, log in motions]),
                    cat([log.m_hat for _, log in motions]),
                    recorded[:, 7], recorded[:, :3], recorded[:, 3:7],
-                   cat([np.full(len(log.t), PHASES.index(phase)) for phase, log in motions]))
+                   cat([np.full(len(log.t), PHASES.index(phase)) for phase, log in motions]),
+                   *(cat([getattr(log, name) for _, log in motions])
+                     for name in ("dq", "q_est", "dq_est")))
 
 
 def _result(run: _PickAndPlace, reason: str | None, wall_s: float) -> PickPlaceResult:
@@ -599,6 +611,16 @@ def _one_torch_thread(model: str) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(threads)
+
+
+def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarray):
+    """The joint filter ``options.joint_filter`` on ``model``, its estimate starting at ``q0``."""
+    sigma_q = max(options.joint_noise_std, 1e-5)
+    if options.joint_filter == "kalman":
+        return JointFilter(dt, sigma_q, sigma_acc=2.0, q0=q0, gate=OUTLIER_GATE, model=model,
+                           coulomb=coulomb)
+    settings = {**joint_ekf.SETTINGS[options.model], "payload_std": EMPTY_HAND_STD}
+    return joint_ekf.JointEKF(dt, sigma_q, model=model, q0=q0, coulomb=coulomb, **settings)
 
 
 def _arm_model(name: str):

@@ -170,3 +170,18 @@ def test_mass_estimate_stays_physical(model):
     assert f.payload_estimate == 0.0
     with pytest.raises(ValueError, match="payload_std"):
         JointEKF(1e-3, SIGMA_Q, model=model, payload_std=20.0)
+
+
+def test_reset_payload_restarts_the_mass_state_alone(model):
+    f = JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.0)
+    for _ in range(20):
+        f.predict(model.gravity(robot.Q_READY))
+        f.update(robot.Q_READY)
+    before = f.P
+    f.reset_payload(0.5, 2.0)
+    assert f.payload_estimate == 0.5 and f.P[21, 21] == 4.0
+    assert np.all(f.P[21, :21] == 0) and np.array_equal(f.P[:21, :21], before[:21, :21])
+    with pytest.raises(ValueError, match="std"):
+        f.reset_payload(0.5, 0.0)
+    with pytest.raises(ValueError, match="no payload-mass state"):
+        JointEKF(1e-3, SIGMA_Q, model=model).reset_payload(0.0, 1.0)

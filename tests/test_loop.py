@@ -57,6 +57,24 @@ def test_a_step_is_update_command_predict_with_the_payload_estimate(model, rng):
     assert software.k == 50
 
 
+def test_a_filter_with_its_own_payload_state_gets_no_payload_input(model, rng):
+    """RobotSoftware with a JointEKF: predict(tau) alone, the same as by hand."""
+    from pandalab.joint_ekf import JointEKF
+
+    ctrl_a, ctrl_b = adaptive(model), adaptive(model)
+    filt_a, filt_b = (JointEKF(DT, 1e-3, model=model, payload_std=1.0) for _ in range(2))
+    software = loop.RobotSoftware(ctrl_a, DT, filt_a)
+    software.follow(motion())
+    q_d, dq_d, ddq_d = motion().sample_many(np.arange(20) * DT)
+    for k, reading in enumerate(readings(rng, 20)):
+        tau = software.step(reading)
+        filt_b.update(reading.q)
+        expected = ctrl_b.command(filt_b.q, filt_b.dq, q_d[k], dq_d[k], ddq_d[k])
+        filt_b.predict(expected)
+        np.testing.assert_array_equal(tau, expected)
+        np.testing.assert_array_equal(filt_a.kf.x, filt_b.kf.x)
+
+
 def test_the_filter_takes_the_payload_as_an_input_and_predicts_as_the_older_model(model, rng):
     """JointFilter.predict(tau, m) without the controller = EstimatedPayloadModel's."""
     ctrl = adaptive(model)

@@ -226,3 +226,15 @@ def test_keyframes_grasp_the_centre_and_set_the_object_down_at_the_goal():
     np.testing.assert_allclose(k.place[:2, 3], task.GOAL_XY, rtol=0, atol=0)
     with pytest.raises(ValueError, match=r"object_centre must have shape \(3,\)"):
         task.keyframes([0.5, 0.2])
+
+
+def test_pick_and_place_with_the_ekf_estimates_the_payload_too():
+    """joint_filter="ekf": the filter's mass state finds the object it is told about at
+    the grasp; the estimates it gives the controller stay close to the truth."""
+    result = task.pick_and_place((0.45, -0.2), 0.8, seed=0, joint_filter="ekf")
+    assert result.success, result.reason
+    assert result.placement_error_m < 0.005
+    assert abs(result.mass_estimate_kg - 0.8) < 0.05 * 0.8
+    log = result.log
+    assert np.sqrt(np.mean((log.q_est - log.q) ** 2)) < 1e-3      # below the 1 mrad noise
+    assert np.sqrt(np.mean((log.dq_est - log.dq) ** 2)) < 0.05
