@@ -27,7 +27,7 @@ from _record import add_record_option, record
 from pandalab import consistency, control, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter, LandmarkFilter
-from pandalab.joint_ekf import SETTINGS, JointEKF
+from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
 from pandalab.learning import pretrained
 from pandalab.sim import CameraConfig, PandaSim
 
@@ -109,8 +109,11 @@ def object_errors(model: PandaModel, seed: int, n_detections: int = 20) -> tuple
     return single, errors
 
 
-EKF_SETTINGS = {"true model": SETTINGS["true"],
-                "learned model, unknown 2 kg payload": SETTINGS["learned"]}
+EKF_SETTINGS = {  # the hand empty (the software knows it), or holding an unknown mass
+    "true model": SETTINGS["true"],
+    "true model, unknown 2 kg payload": {**SETTINGS["true"], **UNKNOWN_PAYLOAD},
+    "learned model, unknown 2 kg payload": {**SETTINGS["learned"], **UNKNOWN_PAYLOAD},
+}
 
 
 def make_filter(kind: str, model, dt: float, q: np.ndarray, rng: np.random.Generator,
@@ -224,6 +227,7 @@ def main() -> None:
         figures["joint_filter_nees"] = {}
         learned = control.CachedModel(pretrained.load())
         for case, arm, payload in (("true model", model, 0.0),
+                                   ("true model, unknown 2 kg payload", model, 2.0),
                                    ("learned model, unknown 2 kg payload", learned, 2.0)):
             for kind in ("JointFilter", "JointEKF"):
                 result = nees_consistency(kind, arm, args.seconds, args.nees_runs, payload,

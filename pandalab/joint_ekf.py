@@ -62,17 +62,19 @@ thousand seconds of readings at 1 kHz."""
 
 
 SETTINGS = {
-    "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01,
-             "payload_std": 1.5, "sigma_payload": 0.3},
-    "learned": {"sigma_disturbance": 0.03, "disturbance_std": 0.5,
-                "payload_std": 1.5, "sigma_payload": 0.3},
+    "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01},
+    "learned": {"sigma_disturbance": 0.03, "disturbance_std": 0.5},
 }
-"""Keyword arguments of :class:`JointEKF` for each arm model (``"true"``:
-:class:`~pandalab.dynamics.PandaModel`, ``"learned"``: the shipped networks), chosen
-on the closed-loop Monte Carlo of ``benchmarks/bench_estimation.py``: the true
-model misses almost nothing (a constant disturbance with a tight prior), the
-learned one some N m that change with the configuration; with either, an unknown
-payload's mass is a state of its own."""
+"""Keyword arguments of :class:`JointEKF`'s disturbance for each arm model
+(``"true"``: :class:`~pandalab.dynamics.PandaModel`, ``"learned"``: the shipped
+networks), chosen on the closed-loop Monte Carlo of
+``benchmarks/bench_estimation.py``: the true model misses almost nothing (a
+constant disturbance with a tight prior), the learned one some N m that change
+with the configuration."""
+
+UNKNOWN_PAYLOAD = {"payload_std": 1.5, "sigma_payload": 0.3}
+"""Keyword arguments of :class:`JointEKF`'s mass state for a payload of unknown mass
+(its prior and random walk), chosen on the same Monte Carlo."""
 
 MAX_PAYLOAD = 10.0
 """Largest payload mass the filter's mass state may take [kg]."""

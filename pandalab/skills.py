@@ -24,11 +24,12 @@ from pandalab import collision, control, kinematics, loop, planning, robot, traj
 from pandalab._checks import as_count, as_float_in, as_positive
 from pandalab.errors import IKError, PlanningError, TaskAbortedError
 from pandalab.estimation import JointFilter
+from pandalab.joint_ekf import UNKNOWN_PAYLOAD
 from pandalab.sim import PandaSim
 
 _FINGER_TOLERANCE = 0.004   # a finger closer than this inside the object's half width: empty
 
-PAYLOAD_PRIOR_STD = 1.5
+PAYLOAD_PRIOR_STD = UNKNOWN_PAYLOAD["payload_std"]
 """A joint filter's prior on the mass of a just-grasped object [kg] (its mean: 0)."""
 
 EMPTY_HAND_STD = 0.01

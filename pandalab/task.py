@@ -139,7 +139,8 @@ class TaskOptions:
         The joint filter: :class:`~pandalab.estimation.JointFilter`, which takes
         the controller's mass estimate as an input, or
         :class:`~pandalab.joint_ekf.JointEKF` with its disturbance and mass states
-        (:data:`pandalab.joint_ekf.SETTINGS` for the model).
+        (:data:`pandalab.joint_ekf.SETTINGS` for the model,
+        :data:`~pandalab.joint_ekf.UNKNOWN_PAYLOAD` for the mass).
     gui : bool
         Show PyBullet's window.
     """
@@ -619,8 +620,10 @@ def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarra
     if options.joint_filter == "kalman":
         return JointFilter(dt, sigma_q, sigma_acc=2.0, q0=q0, gate=OUTLIER_GATE, model=model,
                            coulomb=coulomb)
-    settings = {**joint_ekf.SETTINGS[options.model], "payload_std": EMPTY_HAND_STD}
-    return joint_ekf.JointEKF(dt, sigma_q, model=model, q0=q0, coulomb=coulomb, **settings)
+    # The hand starts empty; the skills restart the mass state at the grasp.
+    return joint_ekf.JointEKF(dt, sigma_q, model=model, q0=q0, coulomb=coulomb,
+                              **joint_ekf.SETTINGS[options.model],
+                              **{**joint_ekf.UNKNOWN_PAYLOAD, "payload_std": EMPTY_HAND_STD})
 
 
 def _arm_model(name: str):
