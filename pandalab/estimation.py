@@ -310,16 +310,18 @@ class ReadingsFirstKalmanFilter(KalmanFilter):
 SHARED_BIAS_PIXEL = 0.4
 """Default standard deviation [px] of the centroid error that every detection of one
 search shares (:class:`LandmarkFilter`): what the detector's centroid misses of the top
-face's centre (pixel-centre convention, perspective, the sides' pixels) does not average
-over views a few centimetres apart. Measured with the eye-in-hand camera of
+face's centre (where the renderer samples a pixel, perspective, the sides' pixels)
+does not average over views a few centimetres apart. With the eye-in-hand camera of
 :class:`pandalab.sim.CameraConfig` over the pick and place's object region
-(``benchmarks/bench_landmark.py``)."""
+(``benchmarks/bench_landmark.py``), that shared error's RMS is about 0.55 px; the
+views' differences let the filter estimate part of it, and 0.4 px brings the mean
+NEES over 60 seeded calibration runs near its 3 degrees of freedom."""
 
 SHARED_BIAS_DEPTH = 0.0025
 """Default standard deviation [m] of the depth error that every detection of one search
 shares: the median over the top face's pixels, cut to the nearest ones
-(``perception.detect(nearest_face=...)``), is biased by that cut. Measured as
-:data:`SHARED_BIAS_PIXEL` was, at 1 cm depth noise."""
+(``perception.detect(nearest_face=...)``), is biased by that cut. The RMS of that
+shared error in the runs that set :data:`SHARED_BIAS_PIXEL`, at 1 cm depth noise."""
 
 
 def projection_joint_jacobian(p_world, K: np.ndarray, q) -> np.ndarray:
