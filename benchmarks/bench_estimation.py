@@ -26,8 +26,9 @@ from _record import add_record_option, record
 
 from pandalab import consistency, control, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.estimation import JointFilter
 from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
+from pandalab.landmark import LandmarkFilter
 from pandalab.learning import pretrained
 from pandalab.sim import CameraConfig, PandaSim
 

@@ -35,10 +35,10 @@ from scipy import stats
 
 from pandalab import kinematics, perception, task
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import (
+from pandalab.estimation import JointFilter
+from pandalab.landmark import (
     SHARED_BIAS_DEPTH,
     SHARED_BIAS_PIXEL,
-    JointFilter,
     LandmarkFilter,
     UnscentedLandmarkFilter,
 )

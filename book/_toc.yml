@@ -40,6 +40,7 @@ parts:
           - file: appendix/api/robot
           - file: appendix/api/rigid-body
           - file: appendix/api/kinematics
+          - file: appendix/api/landmark
           - file: appendix/api/dynamics
           - file: appendix/api/friction
           - file: appendix/api/symbolic

@@ -43,7 +43,8 @@ from pandalab import planning as planning  # the skills' planner, as task.planni
 from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel
 from pandalab.errors import TaskAbortedError
-from pandalab.estimation import JointFilter, LandmarkFilter
+from pandalab.estimation import JointFilter
+from pandalab.landmark import LandmarkFilter
 from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
 from pandalab.skills import EMPTY_HAND_STD, Skills
 

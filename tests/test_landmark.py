@@ -8,12 +8,8 @@ from scipy import stats
 
 from pandalab import kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
-from pandalab.estimation import (
-    JointFilter,
-    LandmarkFilter,
-    UnscentedLandmarkFilter,
-    projection_joint_jacobian,
-)
+from pandalab.estimation import JointFilter
+from pandalab.landmark import LandmarkFilter, UnscentedLandmarkFilter, projection_joint_jacobian
 from pandalab.perception import Detection
 from pandalab.sim import CameraConfig, PandaSim
 
