@@ -74,3 +74,59 @@ def test_consistency_diagnosis_accepts_one_option_and_explains_every_other():
     assert "below its band" in check.consistency_diagnosis("c").message
     assert "no answer yet" in check.consistency_diagnosis(None).message
     assert "answer with one of" in check.consistency_diagnosis("e").message
+
+
+# ------------------------------------------------------ the mass from the disturbance
+
+B_1 = np.array([0.0, -2.98, 0.01, 4.57, 0.0, 0.78, 0.0])      # [N m/kg], at rest
+D_HAT = -1.2 * B_1 + np.array([0.17, 0.01, 0.05, -0.01, -0.01, 0.01, 0.06])   # [N m]
+P_D = np.diag([0.22, 0.27, 0.25, 0.24, 0.15, 0.15, 0.11]) ** 2
+P_D[1, 3] = P_D[3, 1] = -0.2 * 0.27 * 0.24                     # [N^2 m^2]
+
+
+def test_payload_mass_least_squares_is_the_projection_on_b1():
+    expected = -(B_1 @ D_HAT) / (B_1 @ B_1)
+    assert abs(expected - 1.2) < 0.01
+    assert check.payload_mass_least_squares(expected, D_HAT, B_1)
+    assert check.payload_mass_least_squares(1.2, -1.2 * B_1, B_1)   # no noise: exact
+    assert not check.payload_mass_least_squares(1.25, D_HAT, B_1)
+    assert "no answer yet" in check.payload_mass_least_squares(None, D_HAT, B_1).message
+
+
+def test_weighted_payload_mass_uses_the_information_of_the_estimate():
+    W = np.linalg.inv(P_D)
+    expected = -(B_1 @ W @ D_HAT) / (B_1 @ W @ B_1)
+    assert check.payload_mass_least_squares(expected, D_HAT, B_1, P_D)
+    ordinary = check.payload_mass_least_squares(-(B_1 @ D_HAT) / (B_1 @ B_1), D_HAT, B_1,
+                                                P_D)
+    assert not ordinary and "ordinary least squares" in ordinary.message
+    as_weight = check.payload_mass_least_squares(-(B_1 @ P_D @ D_HAT) / (B_1 @ P_D @ B_1),
+                                                 D_HAT, B_1, P_D)
+    assert not as_weight and "not by P_d itself" in as_weight.message
+    W_diag = np.diag(1 / np.diag(P_D))
+    diagonal = check.payload_mass_least_squares(
+        -(B_1 @ W_diag @ D_HAT) / (B_1 @ W_diag @ B_1), D_HAT, B_1, P_D)
+    assert not diagonal and "correlations" in diagonal.message
+
+
+@pytest.mark.parametrize("make, slip", [
+    (lambda b, d: (b @ d) / (b @ b), "the sign"),
+    (lambda b, d: -(b @ d) / np.linalg.norm(b), "not by the norm √"),
+    (lambda b, d: (b @ d) / np.linalg.norm(b), "mind the sign"),
+    (lambda b, d: np.linalg.norm(d) / np.linalg.norm(b), "ratio of the lengths"),
+    (lambda b, d: -(d @ d) / (b @ d), "fits b_1 to d̂"),
+])
+def test_payload_mass_least_squares_names_the_slip(make, slip):
+    result = check.payload_mass_least_squares(make(B_1, D_HAT), D_HAT, B_1)
+    assert not result and slip in result.message, result.message
+
+
+def test_payload_mass_least_squares_refuses_bad_inputs():
+    with pytest.raises(ValueError, match=r"b_1 must have shape \(7,\), got \(3,\)"):
+        check.payload_mass_least_squares(1.0, D_HAT, B_1[:3])
+    with pytest.raises(ValueError, match="b_1 must not be zero"):
+        check.payload_mass_least_squares(1.0, D_HAT, np.zeros(7))
+    with pytest.raises(ValueError, match="symmetric positive definite"):
+        check.payload_mass_least_squares(1.0, D_HAT, B_1, -P_D)
+    with pytest.raises(ValueError, match=r"P_d must have shape \(7, 7\), got \(2, 2\)"):
+        check.payload_mass_least_squares(1.0, D_HAT, B_1, np.eye(2))

@@ -1,5 +1,6 @@
 """Checkers for the exercises on filtering: the Kalman gain, the chi-square band of a
-consistency test, and what a filter's NEES and NIS say about its tuning.
+consistency test, what a filter's NEES and NIS say about its tuning, and the payload
+mass that a disturbance estimate implies.
 
 Each computes its reference from the library (:mod:`pandalab.consistency`) or, for a
 ``"why"`` exercise, knows the right option, and names the slip a wrong answer shows.
@@ -16,6 +17,7 @@ from pandalab.check._results import CheckResult, choice, compare, exercise
 __all__ = [
     "consistency_diagnosis",
     "nees_band",
+    "payload_mass_least_squares",
     "scalar_kalman_gain",
 ]
 
@@ -113,3 +115,88 @@ def consistency_diagnosis(answer) -> CheckResult:
              "far outside, is a property of the filter, not of the sample.",
     }
     return choice(answer, "b", options, "what the NEES and NIS say")
+
+
+def _as_series(value, name: str, n: int | None = None) -> np.ndarray:
+    """``value`` as a finite vector of shape (n,) (any length when ``n`` is None)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1 or (n is not None and arr.shape != (n,)):
+        want = "(n,)" if n is None else f"({n},)"
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+@exercise("compute")
+def payload_mass_least_squares(answer, d_hat, b_1, P_d=None) -> CheckResult:
+    r"""Exercise: the point mass [kg] that best explains a joint-torque disturbance
+    estimate :math:`\hat d` [N m] as the torque the mass exerts, :math:`\hat d \approx
+    -m\,b_1` (:math:`b_1` [N m/kg]: what one kilogram at the grasp point adds to
+    :math:`c + G`): the (weighted) least squares
+
+    .. math:: m = -\frac{b_1^\top W \hat d}{b_1^\top W b_1}, \qquad
+              W = P_d^{-1} \text{ (or } I \text{ when } P_d \text{ is None)},
+
+    where :math:`P_d` is the covariance of :math:`\hat d`.
+
+    Parameters
+    ----------
+    answer : float or None
+        The reader's mass [kg].
+    d_hat, b_1 : array_like, shape (n,)
+        The disturbance estimate [N m] and the torque of one kilogram [N m/kg];
+        ``b_1`` not zero.
+    P_d : array_like, shape (n, n), optional
+        The covariance of ``d_hat`` [N^2 m^2], symmetric positive definite.
+    """
+    d_hat = _as_series(d_hat, "d_hat")
+    b_1 = _as_series(b_1, "b_1", len(d_hat))
+    if not np.any(b_1):
+        raise ValueError("b_1 must not be zero: no mass would explain any torque")
+    identity = np.eye(len(d_hat))
+    if P_d is None:
+        W = identity
+    else:
+        P_d = np.asarray(P_d, dtype=float)
+        if P_d.shape != identity.shape:
+            raise ValueError(f"P_d must have shape {identity.shape}, got {P_d.shape}")
+        if not np.allclose(P_d, P_d.T) or np.linalg.eigvalsh(P_d).min() <= 0:
+            raise ValueError("P_d must be symmetric positive definite")
+        W = np.linalg.inv(P_d)
+
+    def weighted(W):
+        return -(b_1 @ W @ d_hat) / (b_1 @ W @ b_1)
+
+    expected = weighted(W)
+    norm = np.sqrt(b_1 @ W @ b_1)
+    w = "" if P_d is None else "W "      # how the hints write the weight
+    formula = f"m = −b_1ᵀ{w}d̂ / (b_1ᵀ{w}b_1)"
+    candidates = [
+        (-expected, "the sign: b_1 is the torque needed to hold one kilogram, so the "
+                    f"point mass pulls on the arm with −m b_1; d̂ ≈ −m b_1 gives {formula}"),
+        (expected * norm, f"divide by the squared norm b_1ᵀ{w}b_1, not by the norm "
+         "√(...): the projection on b_1's direction is a torque, and dividing once more "
+         "by the norm makes it a mass"),
+        (-expected * norm, f"divide by the squared norm b_1ᵀ{w}b_1, not by the norm, and "
+         "mind the sign: d̂ ≈ −m b_1"),
+        (np.sqrt(d_hat @ W @ d_hat) / norm, "that is the ratio of the lengths of d̂ and "
+         "b_1: it ignores their directions and counts every part of d̂, also the part "
+         "no point mass explains; least squares projects d̂ on b_1"),
+    ]
+    if b_1 @ W @ d_hat != 0:
+        candidates.append((-(d_hat @ W @ d_hat) / (b_1 @ W @ d_hat), "that fits b_1 to "
+                           "d̂ (b_1 ≈ −d̂/m); the model is d̂ ≈ −m b_1, with the noise in "
+                           f"d̂: {formula}"))
+    if P_d is not None:
+        candidates += [
+            (weighted(identity), "that is the ordinary least squares, every joint "
+             "weighed alike; weigh them by the information W = P_d⁻¹, so that a joint "
+             "whose d̂ the filter knows less well counts less"),
+            (weighted(P_d), "P_d is the covariance of d̂: weigh by its inverse, "
+             "W = P_d⁻¹, not by P_d itself"),
+            (weighted(np.diag(1.0 / np.diag(P_d))), "that weighs each joint by its own "
+             "variance and drops the correlations between the joints' d̂ that P_d "
+             "holds: use the whole inverse, W = P_d⁻¹"),
+        ]
+    return _with_hints(answer, expected, "mass m", candidates, rtol=1e-6)
