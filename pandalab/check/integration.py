@@ -299,8 +299,8 @@ _LIGHTEST_BOX = {
 
 @exercise("why")
 def lightest_box_error(answer) -> CheckResult:
-    r"""Exercise: why the lightest box's mass estimate misses the 5 % target on the
-    learned arm model while every other box's is within it.
+    r"""Exercise: why the lightest box's mass estimate is off, relative to its mass,
+    by more than twice any other box's on the learned arm model.
 
     The options: (a) the adaptation is slower for a light box; (b) the learned model's
     gravity error reads as a few grams of payload, the same in every run; (c) the
