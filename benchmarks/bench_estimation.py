@@ -24,7 +24,7 @@ import argparse
 import numpy as np
 from _record import add_record_option, record
 
-from pandalab import consistency, control, kinematics, perception, robot, task
+from pandalab import control, filter_trials, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
 from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
@@ -117,56 +117,27 @@ EKF_SETTINGS = {  # the hand empty (the software knows it), or holding an unknow
 }
 
 
-def make_filter(kind: str, model, dt: float, q: np.ndarray, rng: np.random.Generator,
-                ekf_settings: dict):
-    """The filter ``kind`` ("JointFilter" or "JointEKF"), its initial estimate drawn
-    from its own prior about the true state ``q`` (at rest)."""
-    q0 = q + rng.normal(0.0, SIGMA_Q, robot.N_JOINTS)
-    if kind == "JointFilter":       # prior velocity std 0.1 rad/s
-        return JointFilter(dt, SIGMA_Q, model=model, q0=q0,
-                           dq0=rng.normal(0.0, 0.1, robot.N_JOINTS))
-    return JointEKF(dt, SIGMA_Q, model=model, q0=q0,
-                    dq0=rng.normal(0.0, 0.01, robot.N_JOINTS), **ekf_settings)
-
-
-def nees_run(kind: str, model, seconds: float, seed: int, payload: float,
-             ekf_settings: dict) -> tuple[np.ndarray, np.ndarray, int]:
-    """NEES of the filter's (q, dq) estimate and NIS of its readings at every period
-    of one closed-loop run, PD + gravity on that estimate, ``payload`` [kg] in the
-    hand (unknown to both); and the readings its gate refused."""
-    rng = np.random.default_rng(10_000 + seed)
-    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
-        sim.set_payload(payload)
-        joint_filter = make_filter(kind, model, sim.dt, sim.q, rng, ekf_settings)
-        nees, nis = [], []
-        for _ in range(int(seconds / sim.dt)):
-            z = sim.read_joints().q
-            nis.append(joint_filter.mahalanobis2(z))
-            joint_filter.update(z)
-            q_hat, dq_hat = joint_filter.q, joint_filter.dq
-            nees.append(consistency.normalised_error(np.r_[sim.q - q_hat, sim.dq - dq_hat],
-                                                     joint_filter.P[:14, :14]))
-            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
-            sim.step(model.gravity(q_hat) + KP * (target - q_hat) - KD * dq_hat)
-            joint_filter.predict(sim.tau_commanded)
-    return np.array(nees), np.array(nis), joint_filter.rejected
+def make_filter(kind: str, model, ekf_settings: dict):
+    """The factory of the filter ``kind`` ("JointFilter" or "JointEKF") for
+    :func:`pandalab.filter_trials.run`: its initial estimate drawn from its own prior
+    about the true state ``q`` at rest."""
+    def build(q: np.ndarray, rng: np.random.Generator):
+        q0 = q + rng.normal(0.0, SIGMA_Q, robot.N_JOINTS)
+        if kind == "JointFilter":       # prior velocity std 0.1 rad/s
+            return JointFilter(1e-3, SIGMA_Q, model=model, q0=q0,
+                               dq0=rng.normal(0.0, 0.1, robot.N_JOINTS))
+        return JointEKF(1e-3, SIGMA_Q, model=model, q0=q0,
+                        dq0=rng.normal(0.0, 0.01, robot.N_JOINTS), **ekf_settings)
+    return build
 
 
 def nees_consistency(kind: str, model, seconds: float, runs: int, payload: float,
                      ekf_settings: dict) -> dict:
-    """The run-averaged NEES and NIS per 0.1 s window against their 95 % chi-square
-    bands, and the readings refused by the gate in all runs."""
-    results = [nees_run(kind, model, seconds, seed, payload, ekf_settings)
-               for seed in range(runs)]
-    nees, nis = (consistency.window_means(np.mean([r[i] for r in results], axis=0), 100)
-                 for i in (0, 1))
-    low, high = consistency.chi2_band(2 * robot.N_JOINTS, runs)
-    return {"median_window_nees": float(np.median(nees)),
-            "fraction_of_windows_inside": consistency.fraction_inside(nees, (low, high)),
-            "band_low": low, "band_high": high,
-            "nis_fraction_inside": consistency.fraction_inside(
-                nis, consistency.chi2_band(robot.N_JOINTS, runs)),
-            "readings_refused": int(sum(r[2] for r in results))}
+    """:func:`pandalab.filter_trials.summary` of ``runs`` seeded trials."""
+    build = make_filter(kind, model, ekf_settings)
+    return filter_trials.summary([filter_trials.run(build, model, seed, seconds=seconds,
+                                                    payload=payload, sigma_q=SIGMA_Q)
+                                  for seed in range(runs)])
 
 
 def pick_and_place_errors(joint_filter: str, seeds: int) -> dict:
@@ -238,7 +209,9 @@ def main() -> None:
                       f"band [{result['band_low']:.1f}, {result['band_high']:.1f}], inside "
                       f"{100 * result['fraction_of_windows_inside']:3.0f} % of windows; NIS "
                       f"inside {100 * result['nis_fraction_inside']:3.0f} %; gate refused "
-                      f"{result['readings_refused']} readings")
+                      f"{result['readings_refused']} readings; q {result['q_below_raw']:.1f}x "
+                      f"below raw, dq {result['dq_below_finite_differences']:.0f}x below "
+                      "finite differences")
         print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
               f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
               "missing disturbance state cost")

@@ -64,6 +64,7 @@ parts:
           - file: appendix/api/perception
           - file: appendix/api/consistency
           - file: appendix/api/estimation
+          - file: appendix/api/filter-trials
           - file: appendix/api/joint-ekf
           - file: appendix/api/collision
           - file: appendix/api/planning

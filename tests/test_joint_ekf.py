@@ -4,9 +4,9 @@ derivatives are right, and the filter that runs in the loop is consistent."""
 import numpy as np
 import pytest
 
-from pandalab import consistency, control, robot
+from pandalab import control, filter_trials, robot
 from pandalab.dynamics import PandaModel
-from pandalab.joint_ekf import JointEKF
+from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
 from pandalab.sim import PandaSim
 
 SIGMA_Q = 1e-3
@@ -85,34 +85,36 @@ def test_pinocchio_derivatives_match_finite_differences(model):
     assert np.allclose(ddq, model.forward_dynamics(q, dq, tau))
 
 
-def _closed_loop_nees(model, seed: int, seconds: float, payload: float = 0.0, **kwargs):
-    """NEES of (q, dq) and the NIS at every period of one run, and the refusals."""
-    rng = np.random.default_rng(10_000 + seed)
-    with PandaSim(seed=seed, joint_noise_std=SIGMA_Q) as sim:
-        sim.set_payload(payload)
-        f = JointEKF(sim.dt, SIGMA_Q, model=model, q0=sim.q + rng.normal(0, SIGMA_Q, 7),
-                     dq0=rng.normal(0, 0.01, 7), **kwargs)
-        nees, nis = [], []
-        for _ in range(int(seconds / sim.dt)):
-            f.update(sim.read_joints().q)
-            nis.append(f.nis)
-            nees.append(consistency.normalised_error(np.r_[sim.q - f.q, sim.dq - f.dq],
-                                                     f.P[:14, :14]))
-            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
-            sim.step(model.gravity(f.q) + KP * (target - f.q) - KD * f.dq)
-            f.predict(sim.tau_commanded)
-    return np.array(nees), np.array(nis), f.rejected
+def _ekf(model, **settings):
+    """A JointEKF factory for filter_trials.run, its estimate drawn from its prior."""
+    return lambda q, rng: JointEKF(1e-3, SIGMA_Q, model=model, q0=q + rng.normal(0, SIGMA_Q, 7),
+                                   dq0=rng.normal(0, 0.01, 7), **settings)
 
 
 def test_the_filter_in_the_loop_is_consistent_with_the_true_model(model):
-    """Run-averaged NEES of (q, dq) per 0.1 s window inside its 95 % band; NIS too."""
-    runs = [_closed_loop_nees(model, seed, 1.0, sigma_disturbance=0.0, disturbance_std=0.01)
-            for seed in range(8)]
-    nees = consistency.window_means(np.mean([r[0] for r in runs], axis=0), 100)
-    nis = consistency.window_means(np.mean([r[1] for r in runs], axis=0), 100)
-    assert consistency.fraction_inside(nees, consistency.chi2_band(14, len(runs))) >= 0.8
-    assert consistency.fraction_inside(nis, consistency.chi2_band(7, len(runs))) >= 0.9
-    assert sum(r[2] for r in runs) == 0            # the gate refused no good reading
+    """Run-averaged NEES of (q, dq) per 0.1 s window inside its 95 % band; NIS too;
+    the gate refuses no good reading; the estimate beats the readings."""
+    trials = [filter_trials.run(_ekf(model, **SETTINGS["true"]), model, seed, seconds=1.0)
+              for seed in range(8)]
+    figures = filter_trials.summary(trials)
+    assert figures["fraction_of_windows_inside"] >= 0.8
+    assert figures["nis_fraction_inside"] >= 0.9
+    assert figures["readings_refused"] == 0
+    assert figures["q_below_raw"] >= 5 and figures["dq_below_finite_differences"] >= 10
+
+
+def test_a_trial_records_the_readings_errors_as_the_noise_predicts(model):
+    """The reading's error has the encoder's std, its finite difference sqrt(2) sigma /
+    dt (aligned with the true velocity: a lag would add the arm's acceleration), and a
+    filter with a mass state has its estimate recorded."""
+    trial = filter_trials.run(_ekf(model, **SETTINGS["true"], **UNKNOWN_PAYLOAD), model,
+                              seed=2, seconds=0.5, payload=1.0)
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))      # noqa: E731
+    assert rms(trial.reading_error) == pytest.approx(SIGMA_Q, rel=0.05)
+    assert rms(trial.finite_difference_error[1:]) == pytest.approx(
+        np.sqrt(2) * SIGMA_Q / 1e-3, rel=0.05)
+    assert trial.payload_estimate.shape == trial.nees.shape == (500,)
+    assert abs(trial.payload_estimate[-1] - 1.0) < 3 * trial.payload_std[-1]
 
 
 def test_disturbance_estimate_is_the_payloads_torque(model):

@@ -1,0 +1,161 @@
+r"""Closed-loop trials of a joint filter against the simulator's truth.
+
+A filter's covariance can only be checked where the true state is known: in
+simulation. :func:`run` does what a consistency test of a joint filter needs,
+in the loop where the filter is used: PD control with gravity compensation acts
+on the filter's own estimate, tracking :math:`q_\text{ready} + 0.3\sin(\pi t)` on
+every joint, with Gaussian encoder noise, and a payload in the hand that the
+filter is not told about. At every period it records the NEES of the
+:math:`(q, \dot q)` estimate (:mod:`pandalab.consistency`), the NIS of the
+reading, the estimate's error and the reading's. :func:`summary` turns seeded
+trials into the figures of a Monte Carlo consistency test.
+
+Examples
+--------
+>>> from pandalab.dynamics import PandaModel
+>>> from pandalab.estimation import JointFilter
+>>> with PandaModel() as model:
+...     trial = run(lambda q, rng: JointFilter(1e-3, 1e-3, model=model, q0=q), model,
+...                 seed=0, seconds=0.05)
+>>> trial.nees.shape, trial.error.shape
+((50,), (50, 14))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from pandalab import consistency, robot
+from pandalab._checks import as_float_in, as_positive
+from pandalab.sim import PandaSim
+
+N = robot.N_JOINTS
+
+GAINS_P = np.array([300, 300, 300, 300, 60, 60, 20.0])
+"""Proportional gains of the trial's controller [N m/rad]."""
+
+GAINS_D = np.array([30, 30, 30, 30, 6, 6, 2.0])
+"""Derivative gains of the trial's controller [N m s/rad]."""
+
+
+@dataclass(frozen=True)
+class FilterTrial:
+    """What one trial recorded, one row per control period.
+
+    Attributes
+    ----------
+    nees : ndarray, shape (K,)
+        :math:`e^\\top P^{-1} e` of the estimate after the update, :math:`e = [q -
+        \\hat q, \\dot q - \\hat{\\dot q}]`, with :math:`P`'s leading (14, 14) block.
+    nis : ndarray, shape (K,)
+        The reading's NIS before the update (``mahalanobis2``).
+    error : ndarray, shape (K, 14)
+        :math:`e` [rad, rad/s].
+    reading_error, finite_difference_error : ndarray, shape (K, 7)
+        The reading's error [rad] and that of its one-step finite difference
+        [rad/s] (the first row: the reading over one period from rest).
+    payload_estimate, payload_std : ndarray, shape (K,) or None
+        The filter's mass estimate and its standard deviation [kg], for a filter
+        with a mass state (``has_payload_state``).
+    rejected : int
+        Readings the filter's gate refused.
+    """
+
+    nees: np.ndarray
+    nis: np.ndarray
+    error: np.ndarray
+    reading_error: np.ndarray
+    finite_difference_error: np.ndarray
+    payload_estimate: np.ndarray | None
+    payload_std: np.ndarray | None
+    rejected: int
+
+
+def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model, seed: int,
+        *, seconds: float = 2.0, payload: float = 0.0, sigma_q: float = 1e-3) -> FilterTrial:
+    """One closed-loop trial.
+
+    Parameters
+    ----------
+    make_filter : callable
+        ``make_filter(q, rng)`` returns the filter for an arm at rest at ``q``, its
+        initial estimate drawn (with ``rng``) from its own prior: a
+        :class:`~pandalab.estimation.JointFilter` or a
+        :class:`~pandalab.joint_ekf.JointEKF`.
+    model : object with ``gravity(q)``
+        The controller's arm model (the filter's, as a rule).
+    seed : int
+        Seeds the simulator's noise and ``rng`` (``10_000 + seed``).
+    seconds : float
+        Simulated time [s], in (0, 60].
+    payload : float
+        Point mass in the hand [kg], in [0, 3], unknown to the filter.
+    sigma_q : float
+        Encoder noise [rad], in (0, 0.01].
+    """
+    seconds = as_float_in(seconds, "seconds", 0.0, 60.0, "s", open_lower=True)
+    sigma_q = as_float_in(sigma_q, "sigma_q", 0.0, 0.01, "rad", open_lower=True)
+    as_positive(payload, "payload", robot.RATED_PAYLOAD_KG, allow_zero=True)
+    rng = np.random.default_rng(10_000 + seed)
+    rows: dict[str, list] = {k: [] for k in ("nees", "nis", "error", "z", "q", "dq", "mass")}
+    with PandaSim(seed=seed, joint_noise_std=sigma_q) as sim:
+        if payload > 0:      # (an empty hand as the simulator builds it)
+            sim.set_payload(payload)
+        joint_filter = make_filter(sim.q, rng)
+        with_mass = getattr(joint_filter, "has_payload_state", False)
+        for _ in range(int(round(seconds / sim.dt))):
+            z = sim.read_joints().q
+            rows["nis"].append(joint_filter.mahalanobis2(z))
+            joint_filter.update(z)
+            q_hat, dq_hat = joint_filter.q, joint_filter.dq
+            error = np.r_[sim.q - q_hat, sim.dq - dq_hat]
+            rows["nees"].append(consistency.normalised_error(error, joint_filter.P[:14, :14]))
+            for key, value in (("error", error), ("z", z), ("q", sim.q), ("dq", sim.dq)):
+                rows[key].append(value)
+            if with_mass:
+                rows["mass"].append((joint_filter.payload_estimate,
+                                     np.sqrt(joint_filter.P[-1, -1])))
+            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
+            sim.step(model.gravity(q_hat) + GAINS_P * (target - q_hat) - GAINS_D * dq_hat)
+            joint_filter.predict(sim.tau_commanded)
+    z, q = np.array(rows["z"]), np.array(rows["q"])
+    finite_difference = np.diff(np.vstack([q[:1], z]), axis=0) / sim.dt
+    mass = np.array(rows["mass"]) if with_mass else None
+    return FilterTrial(np.array(rows["nees"]), np.array(rows["nis"]), np.array(rows["error"]),
+                       z - q, finite_difference - np.array(rows["dq"]),
+                       None if mass is None else mass[:, 0],
+                       None if mass is None else mass[:, 1], joint_filter.rejected)
+
+
+def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> dict:
+    """The Monte Carlo figures of seeded trials of one filter.
+
+    Returns a dict: the run-averaged NEES per ``window`` periods, its median and the
+    fraction of windows inside the two-sided 95 % band of ``len(trials)`` runs
+    (``band_low``, ``band_high``); the same fraction for the NIS; the readings the
+    gate refused; and, after the first ``skip`` periods, how many times lower the
+    estimate's RMS errors are than the readings' (``q_below_raw``) and than their
+    finite differences' (``dq_below_finite_differences``).
+    """
+    runs = len(trials)
+    nees, nis = (consistency.window_means(np.mean([getattr(t, k) for t in trials], axis=0),
+                                          window) for k in ("nees", "nis"))
+    low, high = consistency.chi2_band(2 * N, runs)
+    error = np.concatenate([t.error[skip:] for t in trials])
+    reading = np.concatenate([t.reading_error[skip:] for t in trials])
+    finite_difference = np.concatenate([t.finite_difference_error[skip:] for t in trials])
+    return {"median_window_nees": float(np.median(nees)),
+            "fraction_of_windows_inside": consistency.fraction_inside(nees, (low, high)),
+            "band_low": low, "band_high": high,
+            "nis_fraction_inside": consistency.fraction_inside(
+                nis, consistency.chi2_band(N, runs)),
+            "readings_refused": int(sum(t.rejected for t in trials)),
+            "q_below_raw": _rms(reading) / _rms(error[:, :N]),
+            "dq_below_finite_differences": _rms(finite_difference) / _rms(error[:, N:])}
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
