@@ -140,7 +140,7 @@ KERNEL ?= auto
 # model grading, minutes each. `make portability NUMERICAL_TESTS=tests` runs all.
 NUMERICAL_TESTS := $(addprefix tests/test_,$(addsuffix .py,robot kinematics dynamics sim \
   symbolic symbolic_lyapunov learning_data learning_least_squares learning_networks \
-  learning_experiments perception estimation planning trajectory control))
+  learning_experiments perception estimation joint_ekf planning trajectory control))
 OPENBLAS_CORE = $(BIN)/python -c 'import numpy as np; np.ones((2, 2)) @ np.ones((2, 2))' 2>&1 \
   | sed -n 's/^Core: //p'
 portability: $(STAMP)

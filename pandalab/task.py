@@ -140,8 +140,8 @@ class TaskOptions:
         The joint filter: :class:`~pandalab.estimation.JointFilter`, which takes
         the controller's mass estimate as an input, or
         :class:`~pandalab.joint_ekf.JointEKF` with its disturbance and mass states
-        (:data:`pandalab.joint_ekf.SETTINGS` for the model,
-        :data:`~pandalab.joint_ekf.UNKNOWN_PAYLOAD` for the mass).
+        (:data:`EKF_DISTURBANCE`, :data:`~pandalab.joint_ekf.UNKNOWN_PAYLOAD` for
+        the mass).
     gui : bool
         Show PyBullet's window.
     """
@@ -615,6 +615,14 @@ def _one_torch_thread(model: str) -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
+EKF_DISTURBANCE = {"sigma_disturbance": 0.3, "disturbance_std": 0.5}
+"""The disturbance of the task's :class:`~pandalab.joint_ekf.JointEKF` [N m/sqrt(s), N m]:
+besides the arm model's error, the world's friction beyond its compensation and the
+grasp's contacts. With the constant disturbance that the true model's consistency
+test uses (:data:`pandalab.joint_ekf.SETTINGS`), the filter loses the arm at the
+first contact."""
+
+
 def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarray):
     """The joint filter ``options.joint_filter`` on ``model``, its estimate starting at ``q0``."""
     sigma_q = max(options.joint_noise_std, 1e-5)
@@ -623,7 +631,7 @@ def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarra
                            coulomb=coulomb)
     # The hand starts empty; the skills restart the mass state at the grasp.
     return joint_ekf.JointEKF(dt, sigma_q, model=model, q0=q0, coulomb=coulomb,
-                              **joint_ekf.SETTINGS[options.model],
+                              **EKF_DISTURBANCE,
                               **{**joint_ekf.UNKNOWN_PAYLOAD, "payload_std": EMPTY_HAND_STD})
 
 

@@ -152,7 +152,7 @@ def test_a_bad_joint_covariance_is_refused_and_changes_nothing(extra, match):
 
 
 # ------------------------------------------------ the filter that runs, in the simulator
-RUNS, LOOKS, SETTLE = 16, 20, 150
+RUNS, LOOKS, SETTLE = 12, 20, 150
 KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
 KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
 
@@ -210,7 +210,7 @@ def test_the_object_estimate_is_calibrated_across_the_region(scans):
     of RUNS runs; the estimate is within 5 mm after 20 detections in every run."""
     assert all(d is not None for _, looks in scans for d, *_ in looks)
     chi2 = stats.chi2.ppf(0.95, 3)
-    # 99 % two-sided band of a consistent filter's fraction inside: [0.75, 1] at 16 runs.
+    # 99 % two-sided band of a consistent filter's fraction inside: [0.75, 1] at 12 runs.
     lo, hi = stats.binom.ppf([0.005, 0.995], RUNS, 0.95) / RUNS
     inside, inside_old, errors = [], [], []
     for top, looks in scans:

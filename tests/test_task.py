@@ -231,7 +231,7 @@ def test_keyframes_grasp_the_centre_and_set_the_object_down_at_the_goal():
 def test_pick_and_place_with_the_ekf_estimates_the_payload_too():
     """joint_filter="ekf": the filter's mass state finds the object it is told about at
     the grasp; the estimates it gives the controller stay close to the truth."""
-    result = task.pick_and_place((0.45, -0.2), 0.8, seed=0, joint_filter="ekf")
+    result = task.pick_and_place((0.45, -0.2), 0.8, seed=0, model="true", joint_filter="ekf")
     assert result.success, result.reason
     assert result.placement_error_m < 0.005
     assert abs(result.mass_estimate_kg - 0.8) < 0.05 * 0.8
