@@ -33,8 +33,7 @@ from pandalab.learning import pretrained
 from pandalab.sim import CameraConfig, PandaSim
 
 SIGMA_Q = 1e-3
-KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
-KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
+KP, KD = filter_trials.GAINS_P, filter_trials.GAINS_D
 RED = (0.85, 0.1, 0.1, 1.0)
 
 

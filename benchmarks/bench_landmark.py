@@ -33,7 +33,7 @@ import numpy as np
 from _record import add_record_option, record
 from scipy import stats
 
-from pandalab import kinematics, perception, task
+from pandalab import filter_trials, kinematics, perception, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
 from pandalab.landmark import (
@@ -45,8 +45,6 @@ from pandalab.landmark import (
 from pandalab.sim import CameraConfig, PandaSim
 
 SIGMA_Q = 1e-3
-KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
-KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
 SETTLE = 150            # control periods at each pose before its picture
 CHECKPOINTS = (1, 5, 10, 20)
 CHI2_95 = float(stats.chi2.ppf(0.95, 3))
@@ -80,11 +78,7 @@ def scan(model: PandaModel, seed: int, depth_noise: float, n: int = 20) -> dict:
         for i in range(n):
             q_d = q_view.copy()
             q_d[:2] += task.LOOK_AROUND[i % len(task.LOOK_AROUND)]
-            for _ in range(SETTLE):
-                joint_filter.update(sim.read_joints().q)
-                q_hat, dq_hat = joint_filter.q, joint_filter.dq
-                sim.step(model.gravity(q_hat) + KP * (q_d - q_hat) - KD * dq_hat)
-                joint_filter.predict(sim.tau_commanded)
+            filter_trials.hold(sim, joint_filter, model, q_d, SETTLE)
             image = sim.camera_image()
             detection = perception.detect(image, task.OBJECT_COLOUR,
                                           nearest_face=task.TOP_FACE_BAND)

@@ -130,6 +130,16 @@ def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model,
                        None if mass is None else mass[:, 1], joint_filter.rejected)
 
 
+def hold(sim: PandaSim, joint_filter, model, q_d: np.ndarray, steps: int) -> None:
+    """Drive ``sim`` towards ``q_d`` for ``steps`` periods with the trial's controller
+    (PD + gravity on ``joint_filter``'s estimate), the filter reading and predicting."""
+    for _ in range(steps):
+        joint_filter.update(sim.read_joints().q)
+        q_hat, dq_hat = joint_filter.q, joint_filter.dq
+        sim.step(model.gravity(q_hat) + GAINS_P * (q_d - q_hat) - GAINS_D * dq_hat)
+        joint_filter.predict(sim.tau_commanded)
+
+
 def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> dict:
     """The Monte Carlo figures of seeded trials of one filter.
 

@@ -10,8 +10,6 @@ from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
 from pandalab.sim import PandaSim
 
 SIGMA_Q = 1e-3
-KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
-KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
 
 
 @pytest.fixture(scope="module")
@@ -122,10 +120,7 @@ def test_disturbance_estimate_is_the_payloads_torque(model):
     with PandaSim(seed=3, joint_noise_std=SIGMA_Q) as sim:
         sim.set_payload(1.0)
         f = JointEKF(sim.dt, SIGMA_Q, model=model, disturbance_std=10.0, sigma_disturbance=1.0)
-        for _ in range(1500):
-            f.update(sim.read_joints().q)
-            sim.step(model.gravity(f.q) + KP * (robot.Q_READY - f.q) - KD * f.dq)
-            f.predict(sim.tau_commanded)
+        filter_trials.hold(sim, f, model, robot.Q_READY, 1500)
         # M a + c + G + m (M_1 a + b_1) = tau: the arm's model misses d = -m b_1 at rest.
         payload_torque = -model.payload_dynamics(robot.Q_READY, np.zeros(7))[1]
         assert np.allclose(f.disturbance_estimate, payload_torque, atol=0.05 * np.abs(
@@ -151,17 +146,13 @@ def test_without_the_disturbance_state_it_has_14_states(model):
 
 def test_mass_state_finds_an_unknown_payload(model):
     """With the true model, the mass state converges on the 2 kg in the hand."""
-    with PandaSim(seed=0, joint_noise_std=SIGMA_Q) as sim:
-        sim.set_payload(2.0)
-        f = JointEKF(sim.dt, SIGMA_Q, model=model, payload_std=1.5, sigma_payload=0.3,
-                     sigma_disturbance=0.0, disturbance_std=0.01)
-        for _ in range(1000):
-            f.update(sim.read_joints().q)
-            target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
-            sim.step(model.gravity(f.q) + KP * (target - f.q) - KD * f.dq)
-            f.predict(sim.tau_commanded)
-    assert abs(f.payload_estimate - 2.0) < 0.05
-    assert abs(f.payload_estimate - 2.0) < 4 * np.sqrt(f.P[21, 21])
+    trial = filter_trials.run(
+        lambda q, rng: JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.5, sigma_payload=0.3,
+                                sigma_disturbance=0.0, disturbance_std=0.01),
+        model, seed=0, seconds=1.0, payload=2.0)
+    m, std = trial.payload_estimate[-1], trial.payload_std[-1]
+    assert abs(m - 2.0) < 0.05
+    assert abs(m - 2.0) < 4 * std
 
 
 def test_mass_estimate_stays_physical(model):

@@ -6,7 +6,7 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy import stats
 
-from pandalab import kinematics, perception, robot, task
+from pandalab import filter_trials, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
 from pandalab.landmark import LandmarkFilter, UnscentedLandmarkFilter, projection_joint_jacobian
@@ -153,8 +153,6 @@ def test_a_bad_joint_covariance_is_refused_and_changes_nothing(extra, match):
 
 # ------------------------------------------------ the filter that runs, in the simulator
 RUNS, LOOKS, SETTLE = 12, 20, 150
-KP = np.array([300, 300, 300, 300, 60, 60, 20.0])
-KD = np.array([30, 30, 30, 30, 6, 6, 2.0])
 
 
 def _scan(model, seed):
@@ -173,11 +171,7 @@ def _scan(model, seed):
         for i in range(LOOKS):
             q_d = q_view.copy()
             q_d[:2] += task.LOOK_AROUND[i % len(task.LOOK_AROUND)]
-            for _ in range(SETTLE):
-                joint_filter.update(sim.read_joints().q)
-                q_hat, dq_hat = joint_filter.q, joint_filter.dq
-                sim.step(model.gravity(q_hat) + KP * (q_d - q_hat) - KD * dq_hat)
-                joint_filter.predict(sim.tau_commanded)
+            filter_trials.hold(sim, joint_filter, model, q_d, SETTLE)
             image = sim.camera_image()
             looks.append((perception.detect(image, task.OBJECT_COLOUR,
                                             nearest_face=task.TOP_FACE_BAND),
