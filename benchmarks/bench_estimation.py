@@ -196,7 +196,7 @@ def main() -> None:
               f"{args.nees_runs} seeded runs of {args.seconds} s, per 0.1 s window "
               "(target: inside the 95 % band in >= 90 % of windows)")
         figures["joint_filter_nees"] = {}
-        learned = control.CachedModel(pretrained.load())
+        learned = control.CachedModel(pretrained.load(), first_order=True)
         for case, arm, payload in (("true model", model, 0.0),
                                    ("true model, unknown 2 kg payload", model, 2.0),
                                    ("learned model, unknown 2 kg payload", learned, 2.0)):

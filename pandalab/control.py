@@ -457,6 +457,14 @@ class CachedModel:
         ``mass_and_christoffel`` gives the first two from one network pass).
     tolerance : float
         Largest joint displacement [rad] before the terms are recomputed.
+    first_order : bool
+        Extrapolate the cached terms to first order in :math:`q`, :math:`\hat M(q)
+        \approx \hat M(q_0) + \sum_k \partial_k \hat M(q_0)\,(q - q_0)_k` and so for
+        :math:`\hat\Gamma` and :math:`\hat G`, with the derivatives
+        :meth:`forward_dynamics_derivatives` uses (computed at each refresh). The
+        terms are then continuous in :math:`q`, off by :math:`O(\text{tolerance}^2)`
+        instead of steps of :math:`O(\text{tolerance})`: what a filter that
+        predicts with them needs (:class:`~pandalab.joint_ekf.JointEKF`).
 
     Attributes
     ----------
@@ -464,9 +472,10 @@ class CachedModel:
         How many times the terms were computed.
     """
 
-    def __init__(self, model, tolerance: float = 0.005):
+    def __init__(self, model, tolerance: float = 0.005, first_order: bool = False):
         self.model = model
         self.tolerance = as_positive(tolerance, "tolerance", 0.1)
+        self.first_order = bool(first_order)
         self.refreshes = 0
         self._q: np.ndarray | None = None
         self._derivatives_at: np.ndarray | None = None
@@ -481,7 +490,11 @@ class CachedModel:
             self._G = self.model.gravity(q)
             self._q = q.copy()
             self.refreshes += 1
-        return self._M, self._Gamma, self._G
+        if not self.first_order:
+            return self._M, self._Gamma, self._G
+        dM, dGamma, dG = self._derivative_terms()
+        step = q - self._q
+        return self._M + dM @ step, self._Gamma + dGamma @ step, self._G + dG @ step
 
     def mass_matrix(self, q) -> np.ndarray:
         r""":math:`\hat M` [kg m^2], shape (7, 7)."""

@@ -62,19 +62,23 @@ thousand seconds of readings at 1 kHz."""
 
 
 SETTINGS = {
-    "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01},
-    "learned": {"sigma_disturbance": 0.03, "disturbance_std": 0.5},
+    "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01, "sigma_payload": 0.0},
+    "learned": {"sigma_disturbance": 0.02, "disturbance_std": 0.5, "sigma_payload": 0.3},
 }
-"""Keyword arguments of :class:`JointEKF`'s disturbance for each arm model
+"""Keyword arguments of :class:`JointEKF`'s disturbance and mass walk for each arm model
 (``"true"``: :class:`~pandalab.dynamics.PandaModel`, ``"learned"``: the shipped
-networks), chosen on the closed-loop Monte Carlo of
-``benchmarks/bench_estimation.py``: the true model misses almost nothing (a
-constant disturbance with a tight prior), the learned one some N m that change
-with the configuration."""
+networks through ``CachedModel(..., first_order=True)``), chosen on the closed-loop
+Monte Carlo of ``benchmarks/bench_estimation.py``. The true model misses almost
+nothing: a constant disturbance with a tight prior, and a constant mass. The learned
+one misses some 0.03 N m that change with the configuration, partly along the
+payload's own direction, so both walk."""
 
-UNKNOWN_PAYLOAD = {"payload_std": 1.5, "sigma_payload": 0.3}
-"""Keyword arguments of :class:`JointEKF`'s mass state for a payload of unknown mass
-(its prior and random walk), chosen on the same Monte Carlo."""
+UNKNOWN_PAYLOAD = {"payload_mean": robot.RATED_PAYLOAD_KG / 2,
+                   "payload_std": robot.RATED_PAYLOAD_KG / 12**0.5}
+"""Keyword arguments of :class:`JointEKF`'s prior on a payload of unknown mass: the
+mean and standard deviation of a mass uniform on [0, the rated payload]. (A prior
+centred on the bound 0 is not Gaussian once projected on [0, :data:`MAX_PAYLOAD`]:
+the filter then lags the true mass with a covariance that shrinks too fast.)"""
 
 MAX_PAYLOAD = 10.0
 """Largest payload mass the filter's mass state may take [kg]."""
@@ -105,9 +109,11 @@ class JointEKF:
         Whether the filter has the disturbance state (21 states) or not (14).
     payload_std : float, optional
         When given, the filter has a payload-mass state (one more), with prior
-        mean 0 and this standard deviation [kg], in (0, 10]. After each update
+        mean ``payload_mean`` and this standard deviation [kg], in (0, 10]. After each update
         the mass estimate is projected on [0, :data:`MAX_PAYLOAD`] (a negative
         mass would make :math:`M + mM_1` indefinite).
+    payload_mean : float
+        Prior mean of the payload mass [kg], in [0, 10].
     sigma_payload : float
         Random-walk intensity of the mass [kg/sqrt(s)]: keeps the filter from
         settling on a linearisation taken far from the true mass.
@@ -153,11 +159,16 @@ class JointEKF:
                  sigma_disturbance: float = 1.0, disturbance_std=1.0, disturbance: bool = True,
                  q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
                  sigma_dq0: float = 0.01, coulomb=None, gate: float | None = None,
-                 payload_std: float | None = None, sigma_payload: float = 0.0):
+                 payload_std: float | None = None, payload_mean: float = 0.0,
+                 sigma_payload: float = 0.0):
         if not hasattr(model, "forward_dynamics_derivatives"):
             raise ValueError(f"model must offer forward_dynamics_derivatives(q, dq, tau); a "
                              f"{type(model).__name__} does not (wrap it in "
                              "pandalab.control.CachedModel)")
+        if getattr(model, "first_order", True) is False:
+            raise ValueError("model must be continuous in q: a CachedModel's terms step by "
+                             "O(tolerance) at each refresh, torque jumps the filter cannot "
+                             "explain; build it with first_order=True")
         self.dt = as_positive(dt, "dt", 1.0)
         self.sigma_q = as_std(sigma_q, "sigma_q", 1.0)
         self.model = model
@@ -187,6 +198,9 @@ class JointEKF:
             self._payload = PointMassPayload()
         self.kf = ReadingsFirstKalmanFilter(dim_x=self.n, dim_z=N)
         self.kf.x = np.r_[q0, dq0, np.zeros(self.n - 2 * N)].reshape(-1, 1)
+        if payload_std is not None:
+            self.kf.x[self._m, 0] = as_float_in(payload_mean, "payload_mean", 0.0,
+                                                MAX_PAYLOAD, "kg")
         self.kf.P = np.diag(np.concatenate(prior) ** 2)
         self.kf.R = np.eye(N) * self.sigma_q**2
         self.kf.Q = self._process_noise()

@@ -29,8 +29,8 @@ from pandalab.sim import PandaSim
 
 _FINGER_TOLERANCE = 0.004   # a finger closer than this inside the object's half width: empty
 
-PAYLOAD_PRIOR_STD = UNKNOWN_PAYLOAD["payload_std"]
-"""A joint filter's prior on the mass of a just-grasped object [kg] (its mean: 0)."""
+PAYLOAD_PRIOR = (UNKNOWN_PAYLOAD["payload_mean"], UNKNOWN_PAYLOAD["payload_std"])
+"""A joint filter's prior on the mass of a just-grasped object, mean and std [kg]."""
 
 EMPTY_HAND_STD = 0.01
 """A joint filter's uncertainty in the payload once the hand has let go [kg]."""
@@ -206,7 +206,7 @@ class Skills:
                                    f"{2e3 * self.sim.fingers:.0f} mm, narrower than the "
                                    f"{1e3 * width:.0f} mm object")
         self.held_width = width
-        self._payload_changed(0.0, PAYLOAD_PRIOR_STD)
+        self._payload_changed(*PAYLOAD_PRIOR)
 
     def release(self) -> None:
         """Open the hand; from that instant the model carries no payload (keeping the

@@ -372,7 +372,7 @@ class _PickAndPlace:
                                        lateral_friction=options.object_friction)
         self.true_centre = self.sim.object_pose(self.box)[0]
         # The robot's software from here on: its models, filters and map.
-        self.model = _arm_model(options.model)
+        self.model = _arm_model(options.model, options.joint_filter)
         self.controller = control.AdaptiveController(
             self.model, self.sim.dt, gamma=options.adaptation_gain, m_max=2 * options.rated_payload,
             adapt=False, rest_speed=0.01,
@@ -615,12 +615,12 @@ def _one_torch_thread(model: str) -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-EKF_DISTURBANCE = {"sigma_disturbance": 0.3, "disturbance_std": 0.5}
-"""The disturbance of the task's :class:`~pandalab.joint_ekf.JointEKF` [N m/sqrt(s), N m]:
-besides the arm model's error, the world's friction beyond its compensation and the
-grasp's contacts. With the constant disturbance that the true model's consistency
-test uses (:data:`pandalab.joint_ekf.SETTINGS`), the filter loses the arm at the
-first contact."""
+EKF_DISTURBANCE = {"sigma_disturbance": 0.3, "disturbance_std": 0.5, "sigma_payload": 0.3}
+"""The disturbance and mass walk of the task's :class:`~pandalab.joint_ekf.JointEKF`
+[N m/sqrt(s), N m, kg/sqrt(s)]: besides the arm model's error, the world's friction
+beyond its compensation and the grasp's contacts. With the constant disturbance
+that the true model's consistency test uses (:data:`pandalab.joint_ekf.SETTINGS`),
+the filter loses the arm at the first contact."""
 
 
 def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarray):
@@ -635,11 +635,11 @@ def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarra
                               **{**joint_ekf.UNKNOWN_PAYLOAD, "payload_std": EMPTY_HAND_STD})
 
 
-def _arm_model(name: str):
+def _arm_model(name: str, joint_filter: str):
     if name == "true":
         return PandaModel()
     from pandalab.learning import pretrained  # torch only when the learned model is used
-    return control.CachedModel(pretrained.load())
+    return control.CachedModel(pretrained.load(), first_order=joint_filter == "ekf")
 
 
 def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,

@@ -299,3 +299,18 @@ def test_cached_model_agrees_with_its_model_and_refreshes_only_when_q_moves(mode
     assert np.abs(tau - model.inverse_dynamics(near, dq, ddq_r)).max() < 0.02 * np.abs(tau).max()
     cached.gravity(q + 0.006)
     assert cached.refreshes == 2
+
+
+def test_a_first_order_cache_is_continuous_in_q(model, rng):
+    """Extrapolated with its derivatives, the cached terms are off by O(tolerance^2)."""
+    q = random_configurations(rng, 1)[0]
+    dq, ddq = rng.uniform(-1, 1, (2, 7))
+    near = q + 0.004
+    errors = []
+    for first_order in (False, True):
+        cached = control.CachedModel(model, tolerance=0.005, first_order=first_order)
+        cached.gravity(q)
+        errors.append(np.abs(cached.inverse_dynamics(near, dq, ddq)
+                             - model.inverse_dynamics(near, dq, ddq)).max())
+        assert cached.refreshes == 1
+    assert errors[1] < 0.05 * errors[0]

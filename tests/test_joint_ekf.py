@@ -48,7 +48,7 @@ KINDS = {"disturbance": {}, "disturbance and compensated friction": {"coulomb": 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("cached", [False, True])
 def test_F_is_the_jacobian_of_the_prediction(model, kind, cached):
-    arm = control.CachedModel(model, tolerance=0.1) if cached else model
+    arm = control.CachedModel(model, tolerance=0.1, first_order=True) if cached else model
     kwargs = KINDS[kind]
     x, tau = _layout(_state(), **kwargs), np.linspace(-5, 5, 7)
     f = _predicted(arm, x, tau, **kwargs)
@@ -56,10 +56,7 @@ def test_F_is_the_jacobian_of_the_prediction(model, kind, cached):
     numeric = np.stack([(_predicted(arm, x + e, tau, **kwargs).kf.x[:, 0]
                          - _predicted(arm, x - e, tau, **kwargs).kf.x[:, 0]) / (2 * h)
                         for e in np.eye(len(x)) * h], axis=1)
-    # A cached model's terms are constant within its tolerance: its prediction's
-    # differences see none of their change in q, the model's derivatives do.
-    columns = slice(7, None) if cached else slice(None)
-    assert np.allclose(f.kf.F[:, columns], numeric[:, columns], rtol=1e-6, atol=1e-8)
+    assert np.allclose(f.kf.F, numeric, rtol=1e-6, atol=1e-8)
 
 
 def test_learned_model_derivatives_match_the_terms_they_come_from(model):
@@ -144,15 +141,23 @@ def test_without_the_disturbance_state_it_has_14_states(model):
     assert f.P.shape == (14, 14) and np.all(f.disturbance_estimate == 0)
 
 
-def test_mass_state_finds_an_unknown_payload(model):
-    """With the true model, the mass state converges on the 2 kg in the hand."""
-    trial = filter_trials.run(
-        lambda q, rng: JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.5, sigma_payload=0.3,
-                                sigma_disturbance=0.0, disturbance_std=0.01),
-        model, seed=0, seconds=1.0, payload=2.0)
-    m, std = trial.payload_estimate[-1], trial.payload_std[-1]
-    assert abs(m - 2.0) < 0.05
-    assert abs(m - 2.0) < 4 * std
+def test_with_an_unknown_payload_the_filter_stays_consistent_and_finds_its_mass(model):
+    """With the true model and an unknown 2 kg in the hand, from the uniform prior's
+    moments: NEES inside its band as with an empty hand, the mass found in every run."""
+    trials = [filter_trials.run(_ekf(model, **SETTINGS["true"], **UNKNOWN_PAYLOAD), model,
+                                seed, seconds=1.0, payload=2.0) for seed in range(8)]
+    figures = filter_trials.summary(trials)
+    assert figures["fraction_of_windows_inside"] >= 0.8
+    assert figures["readings_refused"] == 0
+    for trial in trials:
+        m, std = trial.payload_estimate[-1], trial.payload_std[-1]
+        assert abs(m - 2.0) < min(0.05, 4 * std)
+
+
+def test_a_stepwise_cached_model_is_refused(model):
+    """A zeroth-order cache's terms jump at each refresh: torques the filter cannot explain."""
+    with pytest.raises(ValueError, match="first_order=True"):
+        JointEKF(1e-3, SIGMA_Q, model=control.CachedModel(model))
 
 
 def test_mass_estimate_stays_physical(model):
