@@ -212,6 +212,12 @@ class RunLog:
         """Largest absolute tracking error of any joint [rad]."""
         return float(np.abs(self.q - self.q_d).max())
 
+    def saturated_periods(self) -> int:
+        """Periods in which some joint's command sat at its torque limit: there the
+        law was not the one its Lyapunov proof is about."""
+        tau_max = robot.joint_limits().tau_max
+        return int(np.any(np.abs(self.tau) >= tau_max * (1 - 1e-12), axis=1).sum())
+
 
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
         truth=None, true_mass: float = 0.0,

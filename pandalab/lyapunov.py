@@ -39,8 +39,10 @@ from pandalab.symbolic import (
 #
 # Each analysis closes the loop of one control law around a SymbolicArm and returns dV/dt
 # along the closed loop's solutions, so that a test proves "dV/dt = claim" with is_zero.
-# No property of C is assumed on the way: the skew symmetry of dM/dt - 2C is what makes
-# the residual vanish, and a C without it leaves a residual (see the tests).
+# No property of C is assumed on the way. What makes the velocity terms vanish depends
+# on the quadratic form: in dq (PD laws) it is the energy balance dq^T (dM/dt - 2C) dq = 0,
+# true of any C with the arm's C dq; in s or in the error rate (tracking laws) it is the
+# skew symmetry of dM/dt - 2C, which only the Christoffel C has (see the tests).
 #
 # Sign conventions (Slotine and Li's, and the ones the proposal's Eq. 9 and 11 imply):
 # q~ = q - q_d, a~ = a-hat - a.
@@ -173,9 +175,11 @@ def _along_closed_loop(V: sp.Expr, e: sp.MatrixBase, M_ddq: sp.MatrixBase,
     return sp.expand(dV)
 
 
-def _analysis(arm, name, tau, V, e, rates, claim, symbols, gains, regulation, assumptions):
+def _analysis(arm, name, tau, V, e, rates, claim, symbols, gains, regulation, assumptions,
+              disturbance=None):
     # Kept as built (not expanded): lambdify with cse evaluates the factored form fast.
-    M_ddq = sp.ImmutableMatrix(sp.Matrix(tau) - arm.C * arm.dq - arm.G)
+    applied = sp.Matrix(tau) if disturbance is None else sp.Matrix(tau) + disturbance
+    M_ddq = sp.ImmutableMatrix(applied - arm.C * arm.dq - arm.G)
     rates = {**{q_i: dq_i for q_i, dq_i in zip(arm.q, arm.dq, strict=True)}, **rates}
     V_dot = _along_closed_loop(V, e, M_ddq, rates)
     return LyapunovAnalysis(
@@ -198,6 +202,9 @@ def _estimate(a: sp.MatrixBase, update: bool, rate: sp.MatrixBase):
 
 _SKEW = ("C is the Christoffel matrix, so dM/dt - 2C is skew-symmetric: "
          "s^T (dM/dt/2 - C) s = 0 is what cancels the velocity terms")
+_ENERGY = ("C dq is the arm's Coriolis and centrifugal torque: the energy balance "
+           "dq^T (dM/dt/2 - C) dq = 0, true of any such C (skew symmetry not needed), "
+           "cancels the velocity terms")
 _SPD = "gains symmetric positive definite; M(q) symmetric positive definite and bounded"
 
 
@@ -211,7 +218,10 @@ def pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis:
     with :math:`\tilde q = q - q_d` and :math:`q_d` constant.
 
     Assumptions: :math:`G` known exactly; :math:`q_d` constant; :math:`K_P, K_D`
-    symmetric positive definite; :math:`\dot M - 2C` skew-symmetric. Then
+    symmetric positive definite; :math:`C\dot q` the arm's velocity torque. The
+    velocity terms cancel by the energy balance :math:`\dot q^\top(\dot M - 2C)\dot q
+    = 0`, which holds for every factorisation :math:`C`, not only for the one that
+    makes :math:`\dot M - 2C` skew-symmetric. Then
     :math:`V > 0` away from the set point and :math:`\dot V \le 0`: stable. On
     :math:`\dot V = 0` the velocity is zero, so :math:`M\ddot q = -K_P\tilde q`
     and only :math:`\tilde q = 0` is invariant: LaSalle's invariance principle
@@ -246,7 +256,7 @@ def _pd_gravity(arm: SymbolicArm) -> LyapunovAnalysis:
                      -_quadratic(arm.dq, K_D), dict(q_d=q_d, q_tilde=q_t),
                      dict(K_P=K_P, K_D=K_D), True,
                      ("G(q) known exactly (gravity compensation)", "q_d constant", _SPD,
-                      _SKEW, "q -> q_d by LaSalle's invariance principle (autonomous loop)"))
+                      _ENERGY, "q -> q_d by LaSalle's invariance principle (autonomous loop)"))
 
 
 def adaptive_pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis:
@@ -263,8 +273,9 @@ def adaptive_pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis
     :math:`\tilde a = \hat a - a`, :math:`\Gamma` diagonal.
 
     Assumptions: gravity linear in the parameters; :math:`a` constant; :math:`q_d`
-    constant; gains and :math:`\Gamma` symmetric positive definite; :math:`\dot M - 2C`
-    skew-symmetric. The result gives stability (bounded :math:`\tilde q, \dot q,
+    constant; gains and :math:`\Gamma` symmetric positive definite; :math:`C\dot q` the
+    arm's velocity torque (the energy balance, as in :func:`pd_gravity_lyapunov`,
+    for any factorisation). The result gives stability (bounded :math:`\tilde q, \dot q,
     \tilde a`) and, by Barbalat's lemma, :math:`\dot q \to 0`; it does **not** give
     :math:`\tilde q \to 0`: every state with :math:`\dot q = 0` and
     :math:`K_P \tilde q = Y_g(q)\,\tilde a` is an equilibrium.
@@ -292,12 +303,13 @@ def _adaptive_pd_gravity(arm: SymbolicArm) -> LyapunovAnalysis:
                      dict(q_d=q_d, q_tilde=q_t, a=a, a_hat=a_hat, a_tilde=a_t, Y=Y_g),
                      dict(K_P=K_P, K_D=K_D, Gamma=Gamma), True,
                      ("gravity linear in the parameters, G(q) = Y_g(q) a", "a constant",
-                      "q_d constant", _SPD + "; Gamma symmetric positive definite", _SKEW,
+                      "q_d constant", _SPD + "; Gamma symmetric positive definite", _ENERGY,
                       "stability only: dq -> 0 by Barbalat's lemma, but q~ need not go to 0 "
                       "(equilibria wherever dq = 0 and K_P q~ = Y_g(q) a~)"))
 
 
-def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True) -> LyapunovAnalysis:
+def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True,
+                        disturbance: bool = False) -> LyapunovAnalysis:
     r"""Slotine and Li's adaptive tracking controller and its Lyapunov function.
 
     .. math:: s = \dot{\tilde q} + \Lambda \tilde q, \quad
@@ -320,7 +332,12 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True) -> L
     :math:`\tilde a` stay bounded, :math:`\dot V` is uniformly continuous, and
     Barbalat's lemma gives :math:`s \to 0`; as :math:`\dot{\tilde q} = -\Lambda\tilde q + s`
     is a stable filter, :math:`\tilde q \to 0` and :math:`\dot{\tilde q} \to 0`.
-    :math:`\hat a \to a` needs more: persistent excitation of :math:`Y` along the motion.
+    :math:`K_D` is not in :math:`V`, so it is never differentiated: the identity holds
+    pointwise for a :math:`K_D(q)` too (the Panda's :math:`\kappa\hat M(q)`), and with
+    :math:`K_D(q) \succeq kI`, :math:`k > 0`, :math:`\int_0^\infty k\|s\|^2 dt \le V(0)`
+    with :math:`\dot s` bounded gives :math:`s \to 0` the same way.
+    :math:`\hat a \to a` needs more: persistent excitation of the regressor along the
+    desired trajectory, :math:`Y_d(t) = Y(q_d, \dot q_d, \dot q_d, \ddot q_d)`.
 
     Parameters
     ----------
@@ -328,6 +345,11 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True) -> L
     update : bool
         False leaves :math:`\dot{\hat a}` as free symbols ``ahatdot1..p``, to show
         the terms an update law must cancel.
+    disturbance : bool
+        True adds a joint torque :math:`d` the law does not know (symbols
+        ``d1..dn``, ``symbols["d"]``: friction, a model's error) to the loop,
+        :math:`M\ddot q = \tau + d - C\dot q - G`; the claim is then
+        :math:`\dot V = -s^\top K_D s + s^\top d`.
 
     Returns
     -------
@@ -337,11 +359,11 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True) -> L
     >>> slotine_li_lyapunov(2).holds()
     True
     """
-    return _slotine_li(_as_arm(arm), bool(update))
+    return _slotine_li(_as_arm(arm), bool(update), bool(disturbance))
 
 
 @functools.lru_cache(maxsize=8)
-def _slotine_li(arm: SymbolicArm, update: bool) -> LyapunovAnalysis:
+def _slotine_li(arm: SymbolicArm, update: bool, disturbance: bool = False) -> LyapunovAnalysis:
     n = arm.n
     q_d, dq_d, ddq_d = desired_symbols(n)
     # Lambda diagonal: the identity holds for any Lambda (it only shapes dq_r), and a
@@ -360,15 +382,55 @@ def _slotine_li(arm: SymbolicArm, update: bool) -> LyapunovAnalysis:
     tau = Y * a_hat - K_D * s
     V = _quadratic(s, arm.M) / 2 + _quadratic(a_t, Gamma.inv()) / 2
     rates |= {**dict(zip(q_d, dq_d, strict=True)), **dict(zip(dq_d, ddq_d, strict=True))}
-    return _analysis(arm, "Slotine-Li adaptive", tau, V, s, rates, -_quadratic(s, K_D),
+    d = sp.ImmutableMatrix(sp.symbols(f"d1:{n + 1}", real=True)) if disturbance else None
+    claim = -_quadratic(s, K_D) + (0 if d is None else (s.T * d)[0, 0])
+    return _analysis(arm, "Slotine-Li adaptive" + " with a disturbance" * disturbance, tau, V,
+                     s, rates, claim,
                      dict(q_d=q_d, dq_d=dq_d, ddq_d=ddq_d, q_tilde=q_t, s=s, dq_r=dq_r,
-                          ddq_r=ddq_r, a=a, a_hat=a_hat, a_tilde=a_t, Y=Y),
+                          ddq_r=ddq_r, a=a, a_hat=a_hat, a_tilde=a_t, Y=Y,
+                          **({} if d is None else {"d": d})),
                      dict(K_D=K_D, Lambda=Lam, Gamma=Gamma), False,
                      ("dynamics linear in the parameters, Y a = M ddq_r + C dq_r + G",
                       "a constant", _SKEW, _SPD + "; Lambda, Gamma symmetric positive definite",
                       "q_d, dq_d, ddq_d bounded: Barbalat's lemma then gives s -> 0, "
-                      "hence q~ -> 0 and dq~ -> 0",
-                      "a-hat -> a only if Y is persistently exciting along the motion"))
+                      "hence q~ -> 0 and dq~ -> 0 (K_D may depend on q, if bounded below)",
+                      "a-hat -> a only if the regressor along the desired trajectory, "
+                      "Y(q_d, dq_d, dq_d, ddq_d), is persistently exciting"),
+                     disturbance=d)
+
+
+def projection_lemma() -> dict[str, sp.Expr]:
+    r"""What clamping an estimate on :math:`[0, m_{\max}]` does to its squared error,
+    for a true mass :math:`m` inside the interval.
+
+    An update that takes the estimate to :math:`x`, a distance :math:`u > 0` past
+    a bound, is clamped to that bound; let :math:`w \ge 0` be the true mass's
+    distance inside it. The squared error changes by
+
+    .. math:: (b - m)^2 - (x - m)^2 = w^2 - (u + w)^2 = -u\,(u + 2w) \le 0
+
+    at either bound :math:`b`: the clamp never moves the estimate away from
+    :math:`m`, so the parameter term :math:`\tilde m^2 / 2\gamma` of a Lyapunov
+    function can only drop at a clamp, and :math:`\dot V \le -s^\top K_D s`
+    survives the projection (:class:`pandalab.control.AdaptiveController`'s).
+
+    Returns
+    -------
+    dict
+        ``"upper"`` and ``"lower"``: the change of the squared error at each bound,
+        expanded, in the symbols ``u`` (positive) and ``w`` (non-negative);
+        sympy proves each ``is_nonpositive``.
+
+    >>> lemma = projection_lemma()
+    >>> lemma["upper"], lemma["upper"].is_nonpositive
+    (-u**2 - 2*u*w, True)
+    """
+    u = sp.Symbol("u", positive=True)
+    w = sp.Symbol("w", nonnegative=True)
+    m_max = sp.Symbol("m_max", positive=True)
+    upper_true, lower_true = m_max - w, w        # the true mass, w inside each bound
+    return {"upper": sp.expand((m_max - upper_true) ** 2 - (m_max + u - upper_true) ** 2),
+            "lower": sp.expand((0 - lower_true) ** 2 - (-u - lower_true) ** 2)}
 
 
 def proposal_candidate(arm: SymbolicArm | int = 2) -> tuple[sp.Expr, dict[str, sp.ImmutableMatrix]]:
@@ -654,5 +716,6 @@ def closed_loop_ode(analysis: LyapunovAnalysis, values: Mapping[str | sp.Symbol,
 __all__ = [
     "ClosedLoopODE", "ClosedLoopRun", "LyapunovAnalysis", "adaptive_pd_gravity_lyapunov",
     "closed_loop_ode", "desired_symbols", "gain_matrix", "gravity_regressor",
-    "pd_gravity_lyapunov", "proposal_candidate", "proposal_lyapunov", "slotine_li_lyapunov",
+    "pd_gravity_lyapunov", "projection_lemma", "proposal_candidate", "proposal_lyapunov",
+    "slotine_li_lyapunov",
 ]

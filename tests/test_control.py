@@ -5,6 +5,7 @@ from conftest import random_configurations
 from pandalab import control, robot
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
+from pandalab.loop import RunLog
 from pandalab.sim import PandaSim
 from pandalab.trajectory import time_parameterize
 
@@ -246,6 +247,18 @@ def test_adaptive_control_beats_computed_torque_with_the_nominal_model(model, mo
     nominal = track(control.ComputedTorque(model), motion, 2.0)
     adaptive = track(control.AdaptiveController(model, 1e-3), motion, 2.0)
     assert nominal.tracking_rms() > 5 * adaptive.tracking_rms()
+    assert adaptive.saturated_periods() == 0
+
+
+def test_saturated_periods_counts_the_periods_at_a_torque_limit():
+    tau_max = robot.joint_limits().tau_max
+    tau, zeros = np.zeros((4, 7)), np.zeros((4, 7))
+    tau[1, 6] = -tau_max[6]                           # one joint at its limit is enough
+    tau[2] = 0.999 * tau_max                          # near every limit is not
+    tau[3] = np.clip(2 * tau_max, -tau_max, tau_max)  # clipped, as control._clip does
+    log = RunLog(np.arange(4) * 1e-3, zeros, zeros, zeros, zeros, zeros, zeros, tau,
+                 np.zeros(4))
+    assert log.saturated_periods() == 2
 
 
 def test_run_with_noise_and_the_joint_filter(model, motion):

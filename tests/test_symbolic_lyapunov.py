@@ -9,6 +9,7 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
+from pandalab.lyapunov import projection_lemma
 from pandalab.symbolic import (
     TWO_LINK_PARAMS,
     LyapunovAnalysis,
@@ -279,3 +280,45 @@ def test_bad_references_values_and_analyses_raise(slotine):
         ode.simulate(np.zeros(9), -1.0)
     with pytest.raises(ValueError, match="samples must be an integer >= 2"):
         ode.simulate(np.zeros(9), 1.0, samples=1)
+
+
+def _other_factorisation(arm):
+    """A C' with the arm's C' dq but dM/dt - 2C' not skew-symmetric."""
+    h = arm.m[1] * arm.l[0] * arm.r[1] * sp.sin(arm.q[1])
+    dq1, dq2 = arm.dq
+    C_other = sp.ImmutableMatrix([[-2 * h * dq2, -h * dq2], [h * dq1, 0]])
+    assert all(is_zero(e) for e in C_other * arm.dq - arm.C * arm.dq)
+    return dataclasses.replace(arm, C=C_other)
+
+
+def test_the_pd_proofs_need_only_the_energy_balance(arm):
+    """dq^T (dM/dt - 2C') dq = 0 for any C' with the arm's C' dq: both PD laws keep their
+    identity with a C' that breaks the skew symmetry (which Slotine and Li's needs)."""
+    other = _other_factorisation(arm)
+    assert pd_gravity_lyapunov(other).holds()
+    assert adaptive_pd_gravity_lyapunov(other).holds()
+    assert not slotine_li_lyapunov(other).holds()
+
+
+def test_a_disturbance_torque_enters_dV_as_s_d(arm):
+    disturbed = slotine_li_lyapunov(arm, disturbance=True)
+    assert disturbed.holds()
+    s, d = disturbed.symbols["s"], disturbed.symbols["d"]
+    assert is_zero(disturbed.V_dot + quad(s, disturbed.gains["K_D"]) - (s.T * d)[0, 0])
+
+
+def test_the_identity_holds_for_an_inertia_scaled_damping(arm, slotine):
+    """K_D is never differentiated: K_D(q) = kappa M(q), as on the Panda, keeps it."""
+    kappa = sp.Symbol("kappa", positive=True)
+    K_D = slotine.gains["K_D"]
+    scaled = {K_D[i, j]: kappa * arm.M[i, j] for i in range(2) for j in range(2)}
+    assert is_zero((slotine.V_dot - slotine.claim).xreplace(scaled))
+    s = slotine.symbols["s"]
+    assert is_zero(slotine.claim.xreplace(scaled) + kappa * quad(s, arm.M))
+
+
+def test_the_projection_never_moves_the_estimate_away_from_a_mass_inside():
+    lemma = projection_lemma()
+    u, w = sp.Symbol("u", positive=True), sp.Symbol("w", nonnegative=True)
+    for change in lemma.values():
+        assert change.is_nonpositive and is_zero(change + u * (u + 2 * w))
