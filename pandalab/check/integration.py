@@ -303,7 +303,7 @@ def lightest_box_error(answer) -> CheckResult:
     by more than twice any other box's on the learned arm model.
 
     The options: (a) the adaptation is slower for a light box; (b) the learned model's
-    gravity error reads as a few grams of payload, the same in every run; (c) the
+    gravity error reads as a few grams of payload, of the same sign in every run; (c) the
     camera locates a light box less precisely; (d) the encoder noise's wander stays in
     the mean. The right one is (b).
 
