@@ -153,8 +153,10 @@ def coulomb_friction_levels() -> np.ndarray:
 
     Gaz's sigmoid goes from :math:`-\phi_1 s_0` at large negative velocity to
     :math:`\phi_1 (1 - s_0)` at large positive velocity, with
-    :math:`s_0 = 1 / (1 + e^{-\phi_2 \phi_3}) \approx 1/2`, so the symmetric
-    Coulomb level is :math:`\mu_j = \phi_{1,j} / 2`.
+    :math:`s_0 = 1 / (1 + e^{-\phi_2 \phi_3})`: two levels of different size
+    wherever :math:`\phi_3 \ne 0` (joint 3: +0.39 and -0.25 N m). The symmetric
+    Coulomb level is the mean of their magnitudes, exactly :math:`\mu_j =
+    \phi_{1,j} / 2`.
     """
     return friction_parameters().phi1 / 2
 
