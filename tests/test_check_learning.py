@@ -173,3 +173,15 @@ def test_interval_loss_of_the_truth_is_small_but_not_zero():
     assert "mean squared label error" in check.interval_loss_of_truth(
         np.mean((G - tau) ** 2), ds).message
     assert "no answer yet" in check.interval_loss_of_truth(None, ds).message
+
+
+def test_regrouped_mass_residual_is_zero_and_names_the_unfitted_column():
+    q = np.random.default_rng(0).uniform(-1, 1, (30, 7)) + robot.Q_READY
+    Y = np.vstack([least_squares.gravity_regressor(x) for x in q])
+    column, link_2 = Y[:, 8], Y[:, 4:8]
+    fit = link_2 @ np.linalg.lstsq(link_2, column, rcond=None)[0]
+    assert check.regrouped_mass_residual(
+        np.linalg.norm(column - fit) / np.linalg.norm(column), q)
+    assert "take the fit away" in check.regrouped_mass_residual(1.0, q).message
+    assert not check.regrouped_mass_residual(0.3, q)
+    assert "no answer yet" in check.regrouped_mass_residual(None, q).message

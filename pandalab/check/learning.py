@@ -20,6 +20,7 @@ __all__ = [
     "learned_g1_rms",
     "learned_skew_matrix",
     "mass_from_probe_pair",
+    "regrouped_mass_residual",
     "smallest_learned_eigenvalue",
     "two_sided_gravity_label",
     "why_least_squares_wins",
@@ -122,6 +123,33 @@ def learned_g1_rms(answer, estimator, q_test) -> CheckResult:
         (np.mean(G_hat[:, 0]), 1e-6, 1e-12, "that is the mean of the learned G_1: square, "
                                              "average, then take the square root"),
         (rms[0] ** 2, 1e-6, 0.0, "that is the mean square: take its square root"),
+    ])
+
+
+@exercise("compute")
+def regrouped_mass_residual(answer, q) -> CheckResult:
+    r"""Exercise: what is left of link 3's mass column of the stacked gravity regressor
+    after its least-squares fit by link 2's four columns, relative to the column's norm.
+
+    The reference is zero up to rounding: link 3's mass sits on joint 3's axis, which
+    link 2 carries, so it is regrouped into link 2's parameters.
+
+    Parameters
+    ----------
+    answer : float or None
+    q : array_like, shape (N, 7)
+        The configurations the regressor is stacked over [rad].
+    """
+    from pandalab.learning import least_squares   # the learning layer, on demand
+
+    Y = np.vstack([least_squares.gravity_regressor(x) for x in np.asarray(q, dtype=float)])
+    column, link_2 = Y[:, 8], Y[:, 4:8]
+    fit = link_2 @ np.linalg.lstsq(link_2, column, rcond=None)[0]
+    reference = np.linalg.norm(column - fit) / np.linalg.norm(column)
+    result = compare(answer, reference, "relative residual", rtol=0.0, atol=1e-8)
+    return _with_hint(result, answer, [
+        (1.0, 1e-6, 0.0, "that is the whole column: fit it by link 2's columns, "
+                         "Y_stack[:, 4:8], and take the fit away"),
     ])
 
 
