@@ -140,7 +140,7 @@ def regrouped_mass_residual(answer, q) -> CheckResult:
     q : array_like, shape (N, 7)
         The configurations the regressor is stacked over [rad].
     """
-    from pandalab.learning import least_squares   # the learning layer, on demand
+    from pandalab.learning import least_squares  # the learning layer, on demand
 
     Y = np.vstack([least_squares.gravity_regressor(x) for x in np.asarray(q, dtype=float)])
     column, link_2 = Y[:, 8], Y[:, 4:8]
