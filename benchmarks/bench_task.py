@@ -41,7 +41,7 @@ import numpy as np
 import pybullet
 from _record import add_record_option, record
 
-from pandalab import loop, task
+from pandalab import collision, loop, task
 
 CONFIGS = {
     "learned": {},                                   # the demonstration's defaults
@@ -67,16 +67,22 @@ def run_config(name: str, runs) -> list[dict]:
     for xy, mass, seed in runs:
         start = time.perf_counter()
         result = task.pick_and_place(xy, mass, seed=seed, **CONFIGS[name])
+        wall = time.perf_counter() - start
+        transferred = bool(np.any(result.log.phase == task.PHASES.index("transfer")))
+        clearance = task.transfer_clearance(result) if transferred else float("nan")
         rows.append({"config": name, "seed": seed, "x": float(xy[0]), "y": float(xy[1]),
                      "mass": mass, "success": result.success, "reason": result.reason,
                      "placement_mm": 1e3 * result.placement_error_m,
                      "mass_estimate": result.mass_estimate_kg,
                      "mass_error_pct": 100 * (result.mass_estimate_kg - mass) / mass,
-                     "sim_s": result.sim_time_s, "wall_s": time.perf_counter() - start})
+                     "sim_s": result.sim_time_s, "wall_s": wall,
+                     "transfer_clearance_mm": 1e3 * clearance})
         r = rows[-1]
         print(f"  {name:8s} seed {seed:2d} m {mass:4.2f} kg: "
               f"{'ok  ' if r['success'] else 'FAIL'} {r['placement_mm']:6.1f} mm, "
-              f"mass {r['mass_error_pct']:+6.1f} %, {r['sim_s']:4.1f} s sim in {r['wall_s']:4.1f} s"
+              f"mass {r['mass_error_pct']:+6.1f} %, "
+              f"clearance {r['transfer_clearance_mm']:4.1f} mm, "
+              f"{r['sim_s']:4.1f} s sim in {r['wall_s']:4.1f} s"
               + ("" if r["success"] else f"  ({r['reason']})"), flush=True)
     return rows
 
@@ -91,6 +97,8 @@ def summarise(rows: list[dict]) -> dict:
             "mass_error_median_pct": float(np.median(err)),
             "mass_within_5pct": float(np.mean(err <= 5.0) * 100),
             "mass_error_max_pct": float(err.max()),
+            "transfer_clearance_min_mm": float(np.nanmin([r["transfer_clearance_mm"]
+                                                          for r in rows])),
             "wall_median_s": float(np.median([r["wall_s"] for r in rows])),
             "sim_median_s": float(np.median([r["sim_s"] for r in rows]))}
 
@@ -176,13 +184,16 @@ def main() -> None:
         rows += config_rows
         summary[name] = summarise(config_rows)
     print(f"\n{'config':8s} {'success':>8s} {'place med':>10s} {'max':>7s} {'|dm| med':>9s} "
-          f"{'<=5%':>6s} {'|dm| max':>9s} {'wall med':>9s} {'sim med':>8s}")
+          f"{'<=5%':>6s} {'|dm| max':>9s} {'clear min':>10s} {'wall med':>9s} {'sim med':>8s}")
     for name, s in summary.items():
         print(f"{name:8s} {s['success_pct']:7.0f}% {s['placement_median_mm']:8.1f}mm "
               f"{s['placement_max_mm']:5.1f}mm {s['mass_error_median_pct']:8.1f}% "
               f"{s['mass_within_5pct']:5.0f}% {s['mass_error_max_pct']:8.1f}% "
+              f"{s['transfer_clearance_min_mm']:8.1f}mm "
               f"{s['wall_median_s']:8.1f}s {s['sim_median_s']:7.1f}s")
-    print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s")
+    print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s, "
+          "the executed transfer >= 1 mm from any collision (the planner's margin: "
+          f"{1e3 * collision.DEFAULT_MARGIN:.0f} mm, around the reference)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)

@@ -642,6 +642,43 @@ def _arm_model(name: str, joint_filter: str):
     return control.CachedModel(pretrained.load(), first_order=joint_filter == "ekf")
 
 
+def transfer_clearance(result: PickPlaceResult, max_distance: float = 0.2) -> float:
+    """Smallest distance [m], along the executed transfer, between the bodies the
+    planner kept apart: the arm, the object in the hand, the table and the wall.
+
+    The planner keeps its margin around the *reference*; the arm follows it with a
+    tracking error, so what counts is the motion that ran. This re-checks it: the
+    simulator's joint angles at every control period of the transfer (the motion
+    planned around the wall, object in hand), with the object held where the
+    simulator held it (its pose in the hand at the start of the transfer), in a
+    :class:`~pandalab.collision.CollisionChecker` with no margin: self-collision,
+    arm and object against the table and the wall. Negative is penetration.
+
+    Raises
+    ------
+    ValueError
+        If the run ended before its transfer.
+    """
+    log = result.log
+    rows = np.flatnonzero(log.phase == PHASES.index("transfer"))
+    if len(rows) == 0:
+        raise ValueError("the run has no transfer phase (it ended before: "
+                         f"{result.reason})")
+    from scipy.spatial.transform import Rotation
+
+    first = rows[0]
+    T_box = np.eye(4)
+    T_box[:3, :3] = Rotation.from_quat(log.object_quaternion[first]).as_matrix()
+    T_box[:3, 3] = log.object_position[first]
+    with collision.CollisionChecker(margin=0.0) as checker:
+        checker.add_box(WALL_CENTRE, WALL_SIZE)
+        held = checker.add_box(log.object_position[first], OBJECT_SIZE,
+                               log.object_quaternion[first])
+        checker.fingers = float(log.fingers[first])
+        checker.attach(held, np.linalg.inv(kinematics.fk(log.q[first], "hand")) @ T_box)
+        return min(checker.distance(log.q[k], max_distance) for k in rows)
+
+
 def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,
                    progress: Callable[[str], None] | None = None,
                    **options) -> PickPlaceResult:

@@ -1,3 +1,4 @@
+import dataclasses
 import functools
 import re
 
@@ -46,6 +47,12 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
     assert result.placement_error_m < 0.005
     assert abs(result.mass_estimate_kg - mass) < 0.05 * mass
     assert np.abs(result.log.q - result.log.q_d).max() < task.MAX_TRACKING_ERROR
+    # The planner's margin is around the reference; the motion that ran keeps clear too.
+    assert task.transfer_clearance(result) > 0.001
+    ended_early = dataclasses.replace(result, log=dataclasses.replace(
+        result.log, phase=np.zeros_like(result.log.phase)))     # as if still searching
+    with pytest.raises(ValueError, match="no transfer phase"):
+        task.transfer_clearance(ended_early)
 
 
 def test_the_path_goes_around_the_wall():
@@ -238,3 +245,4 @@ def test_pick_and_place_with_the_ekf_estimates_the_payload_too():
     log = result.log
     assert np.sqrt(np.mean((log.q_est - log.q) ** 2)) < 1e-3      # below the 1 mrad noise
     assert np.sqrt(np.mean((log.dq_est - log.dq) ** 2)) < 0.05
+
