@@ -201,6 +201,9 @@ class JointEKF:
         if payload_std is not None:
             self.kf.x[self._m, 0] = as_float_in(payload_mean, "payload_mean", 0.0,
                                                 MAX_PAYLOAD, "kg")
+        elif payload_mean != 0.0:
+            raise ValueError(f"payload_mean = {payload_mean} needs a mass state: give "
+                             "payload_std too")
         self.kf.P = np.diag(np.concatenate(prior) ** 2)
         self.kf.R = np.eye(N) * self.sigma_q**2
         self.kf.Q = self._process_noise()

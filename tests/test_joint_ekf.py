@@ -168,6 +168,10 @@ def test_mass_estimate_stays_physical(model):
     assert f.payload_estimate == 0.0
     with pytest.raises(ValueError, match="payload_std"):
         JointEKF(1e-3, SIGMA_Q, model=model, payload_std=20.0)
+    with pytest.raises(ValueError, match="payload_mean"):
+        JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.0, payload_mean=-0.5)
+    with pytest.raises(ValueError, match="payload_mean = 1.0 needs a mass state"):
+        JointEKF(1e-3, SIGMA_Q, model=model, payload_mean=1.0)
 
 
 def test_reset_payload_restarts_the_mass_state_alone(model):
