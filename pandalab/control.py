@@ -464,7 +464,10 @@ class CachedModel:
         :meth:`forward_dynamics_derivatives` uses (computed at each refresh). The
         terms are then continuous in :math:`q`, off by :math:`O(\text{tolerance}^2)`
         instead of steps of :math:`O(\text{tolerance})`: what a filter that
-        predicts with them needs (:class:`~pandalab.joint_ekf.JointEKF`).
+        predicts with them needs (:class:`~pandalab.joint_ekf.JointEKF`). Each
+        refresh then also evaluates the model at 14 more configurations (the
+        central differences), and the extrapolated :math:`\hat\Gamma` is the
+        Christoffel array of the extrapolated :math:`\hat M` only to first order.
 
     Attributes
     ----------

@@ -115,8 +115,9 @@ class JointEKF:
     payload_mean : float
         Prior mean of the payload mass [kg], in [0, 10].
     sigma_payload : float
-        Random-walk intensity of the mass [kg/sqrt(s)]: keeps the filter from
-        settling on a linearisation taken far from the true mass.
+        Random-walk intensity of the mass [kg/sqrt(s)]: lets the mass state absorb
+        what the arm model misses along the payload's direction (0 for the true
+        model, whose payload is a constant).
     q0, dq0 : ndarray, shape (7,), optional
         Initial estimate (default: the ready pose at rest), with standard
         deviations ``sigma_q`` and ``sigma_dq0``.

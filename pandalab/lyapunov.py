@@ -42,7 +42,7 @@ from pandalab.symbolic import (
 # No property of C is assumed on the way. What makes the velocity terms vanish depends
 # on the quadratic form: in dq (PD laws) it is the energy balance dq^T (dM/dt - 2C) dq = 0,
 # true of any C with the arm's C dq; in s or in the error rate (tracking laws) it is the
-# skew symmetry of dM/dt - 2C, which only the Christoffel C has (see the tests).
+# skew symmetry of dM/dt - 2C, which the Christoffel C has and not every C does (tests).
 #
 # Sign conventions (Slotine and Li's, and the ones the proposal's Eq. 9 and 11 imply):
 # q~ = q - q_d, a~ = a-hat - a.

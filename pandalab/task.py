@@ -632,7 +632,7 @@ def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarra
     # The hand starts empty; the skills restart the mass state at the grasp.
     return joint_ekf.JointEKF(dt, sigma_q, model=model, q0=q0, coulomb=coulomb,
                               **EKF_DISTURBANCE,
-                              **{**joint_ekf.UNKNOWN_PAYLOAD, "payload_std": EMPTY_HAND_STD})
+                              payload_mean=0.0, payload_std=EMPTY_HAND_STD)
 
 
 def _arm_model(name: str, joint_filter: str):

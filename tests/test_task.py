@@ -246,3 +246,14 @@ def test_pick_and_place_with_the_ekf_estimates_the_payload_too():
     assert np.sqrt(np.mean((log.q_est - log.q) ** 2)) < 1e-3      # below the 1 mrad noise
     assert np.sqrt(np.mean((log.dq_est - log.dq) ** 2)) < 0.05
 
+
+
+def test_the_tasks_ekf_starts_with_an_empty_hand():
+    """Before the grasp the hand is empty, and the filter is sure of it: mass 0 +- 0.01 kg."""
+    from pandalab.dynamics import PandaModel
+    from pandalab.skills import EMPTY_HAND_STD
+
+    with PandaModel() as model:
+        f = task._joint_filter(task.TaskOptions(joint_filter="ekf"), model, None, 1e-3,
+                               robot.Q_READY)
+    assert f.payload_estimate == 0.0 and np.sqrt(f.P[-1, -1]) == pytest.approx(EMPTY_HAND_STD)

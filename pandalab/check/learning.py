@@ -406,7 +406,8 @@ def why_two_slopes(answer) -> CheckResult:
              "where each line crosses zero (the dead zone), not its slope.",
         "b": "Right. Stepping down, the other joints stay stuck: the arm moves as if they "
              "were locked, and joint 4 alone has the inertia M_44. Stepping up, joints 2 "
-             "and 6 slide along and joint 4 sees the free arm, (M^-1)_44. A stuck joint "
+             "and 6 slide along while the others stick, and joint 4 sees the arm of the "
+             "sliding joints S = {2, 4, 6}, [(M_SS)^-1]_44. A stuck joint "
              "is a constraint: Eq. 7 applied to such probes measures the inertia of "
              "another mechanism.",
         "c": "No: at rest the rest torque balances gravity, and over the 29 ms window the "

@@ -429,8 +429,8 @@ def rrt_connect_checks(answer) -> CheckResult:
              "and its one tree has to find the gap over the wall by chance. RRT-Connect's "
              "two trees only have to meet: each CONNECT heads for the other tree's newest "
              "node and walks the whole way at once when the line is clear.",
-        "c": "RRT's budget of 200 iterations can only cut its checks, never add to them: "
-             "it spends more than RRT-Connect even so.",
+        "c": "Both planners had the same budget, 20 000 iterations and 30 000 collision "
+             "checks: RRT ran out of it on most seeds, RRT-Connect used a fifth or less.",
         "d": "The checks are spent on the search, most of them on edges that are rejected "
              "or never become part of the path; and RRT-Connect's paths are not the "
              "shorter ones.",
