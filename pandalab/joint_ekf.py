@@ -315,7 +315,8 @@ class JointEKF:
         if self.coulomb is None:
             return 0.0
         smoothing = FRICTION_SMOOTHING_ESTIMATE
-        return -M_inv * (self.coulomb / smoothing / np.cosh(dq / smoothing) ** 2)
+        # d/dx tanh = 1 - tanh^2 (= sech^2, without cosh's overflow at high speed)
+        return -M_inv * (self.coulomb / smoothing * (1.0 - np.tanh(dq / smoothing) ** 2))
 
     def _jacobian(self, columns: list[np.ndarray]) -> np.ndarray:
         """:math:`F`, the Jacobian of one semi-implicit Euler step, from the
