@@ -125,6 +125,12 @@ def _clip(tau: np.ndarray) -> np.ndarray:
     return np.clip(tau, -_TAU_MAX, _TAU_MAX)
 
 
+def saturated_periods(tau: np.ndarray, tau_max: np.ndarray = _TAU_MAX) -> int:
+    """How many rows of ``tau`` (one per control period, shape (K, 7), [N m]) have
+    some joint's command at its limit ``tau_max`` [N m]: the periods the clip acted."""
+    return int(np.sum(np.any(np.abs(tau) >= tau_max - 1e-9, axis=1)))
+
+
 # --------------------------------------------------------------------------- #
 # Payload regressor
 # --------------------------------------------------------------------------- #

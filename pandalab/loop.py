@@ -25,7 +25,7 @@ import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive
-from pandalab.control import AdaptiveController, EstimatedPayloadModel
+from pandalab.control import AdaptiveController, EstimatedPayloadModel, saturated_periods
 from pandalab.dynamics import Q_TOLERANCE
 
 N = robot.N_JOINTS
@@ -215,8 +215,7 @@ class RunLog:
     def saturated_periods(self) -> int:
         """Periods in which some joint's command sat at its torque limit: there the
         law was not the one its Lyapunov proof is about."""
-        tau_max = robot.joint_limits().tau_max
-        return int(np.any(np.abs(self.tau) >= tau_max * (1 - 1e-12), axis=1).sum())
+        return saturated_periods(self.tau)
 
 
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,

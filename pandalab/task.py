@@ -581,7 +581,7 @@ def _result(run: _PickAndPlace, reason: str | None, wall_s: float) -> PickPlaceR
     estimate_error = (None if run.object_estimate is None
                       else float(np.linalg.norm(run.object_estimate - run.true_centre)))
     tau_max = robot.joint_limits().tau_max * sim.faults.torque_scale
-    saturated = int(np.sum(np.any(np.abs(log.tau) >= tau_max - 1e-9, axis=1)))
+    saturated = control.saturated_periods(log.tau, tau_max)
     return PickPlaceResult(success, reason, placement_error, float(run.mass_estimate),
                            float(sim.t), wall_s, run.object_estimate, estimate_error,
                            _phase_timings(motions, sim.dt, run.clock.wall_s), sim.fault_log,
