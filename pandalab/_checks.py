@@ -69,7 +69,7 @@ def as_positive(x, name: str, upper: float = np.inf, allow_zero: bool = False) -
     """Return ``x`` as a float in (0, upper] (or [0, upper]) or raise ValueError."""
     value = float(x)
     low_ok = value >= 0 if allow_zero else value > 0
-    if not np.isfinite(value) or not low_ok or value > upper:
+    if not math.isfinite(value) or not low_ok or value > upper:
         left = "[0" if allow_zero else "(0"
         raise ValueError(f"{name} = {value} is outside {left}, {upper}]")
     return value
@@ -132,20 +132,21 @@ class StateBounds:
 
     def __call__(self, q, *rates) -> bool:
         shape = self._shape
-        for x in rates:
-            if type(x) is not np.ndarray or x.shape != shape or x.dtype is not _FLOAT64:
-                return False
-            values = x.tolist()
-            # A finite sum means finite entries (or an overflow, which the slow path
-            # decides); then min and max are exact.
-            if not (math.isfinite(sum(values)) and -RATE_BOUND <= min(values)
-                    and max(values) <= RATE_BOUND):
-                return False
         if type(q) is not np.ndarray or q.shape != shape or q.dtype is not _FLOAT64:
             return False
         values = q.tolist()
-        return (all(map(operator.le, self._joints._low, values))
-                and all(map(operator.le, values, self._joints._high)))
+        if not (all(map(operator.le, self._joints._low, values))
+                and all(map(operator.le, values, self._joints._high))):
+            return False
+        values = []
+        for x in rates:
+            if type(x) is not np.ndarray or x.shape != shape or x.dtype is not _FLOAT64:
+                return False
+            values += x.tolist()
+        # All rates in one list: a finite sum means finite entries (or an overflow,
+        # which the slow path decides); then min and max are exact.
+        return not values or (math.isfinite(sum(values)) and -RATE_BOUND <= min(values)
+                              and max(values) <= RATE_BOUND)
 
 
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:

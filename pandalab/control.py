@@ -41,12 +41,13 @@ Every command is clipped to the Panda's torque limits, as the robot would.
 
 from __future__ import annotations
 
+import operator
 from typing import Protocol
 
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_positive, as_spd_matrix, as_vector
+from pandalab._checks import RATE_BOUND, as_bounded_vector, as_positive, as_spd_matrix, as_vector
 from pandalab._linalg import spd_inverse, spd_solve
 from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
 from pandalab.estimation import friction_estimate
@@ -117,12 +118,31 @@ def _state(q, dq) -> tuple[np.ndarray, np.ndarray]:
     return as_vector(q, "q", N), as_vector(dq, "dq", N)
 
 
+_REFERENCE = ("dq", "dq_r", "ddq_r")
+
+
+def _trusted(model, name: str, default=None):
+    """``model``'s method ``name`` for inputs already checked: the private twin ``_name``
+    of this package's models (no second check inside the loop), else ``name`` itself
+    (or ``default`` where the model has neither)."""
+    return getattr(model, "_" + name, None) or getattr(model, name, default)
+
+
+def _rates(names: tuple[str, ...], *rates) -> tuple[np.ndarray, ...]:
+    return tuple(as_bounded_vector(x, name, N, RATE_BOUND)
+                 for x, name in zip(rates, names, strict=True))
+
+
 def _reference(q_d, dq_d, ddq_d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return as_vector(q_d, "q_d", N), as_vector(dq_d, "dq_d", N), as_vector(ddq_d, "ddq_d", N)
 
 
+_TAU_MIN = -_TAU_MAX
+
+
 def _clip(tau: np.ndarray) -> np.ndarray:
-    return np.clip(tau, -_TAU_MAX, _TAU_MAX)
+    # The two ufuncs: np.clip's wrapper costs more than the clipping at n = 7.
+    return np.minimum(np.maximum(tau, _TAU_MIN), _TAU_MAX)
 
 
 def saturated_periods(tau: np.ndarray, tau_max: np.ndarray = _TAU_MAX) -> int:
@@ -213,8 +233,9 @@ class PD:
         q_d, dq_d, ddq_d : array_like, shape (7,)
             The reference at this instant.
         """
-        q, dq = _state(q, dq)
-        q_d, dq_d, _ = _reference(q_d, dq_d, ddq_d)
+        return self._command(*_state(q, dq), *_reference(q_d, dq_d, ddq_d))
+
+    def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
         return _clip(self._pd(q, dq, q_d, dq_d))
 
 
@@ -233,9 +254,7 @@ class PDGravity(PD):
         super().__init__(K_P, K_D)
         self.model = model
 
-    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
-        q, dq = _state(q, dq)
-        q_d, dq_d, _ = _reference(q_d, dq_d, ddq_d)
+    def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
         return _clip(self._pd(q, dq, q_d, dq_d) + self.model.gravity(q))
 
 
@@ -263,9 +282,7 @@ class ComputedTorque(PD):
         super().__init__(K_P, K_D)
         self.model = model
 
-    def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
-        q, dq = _state(q, dq)
-        q_d, dq_d, ddq_d = _reference(q_d, dq_d, ddq_d)
+    def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
         v = ddq_d + self._pd(q, dq, q_d, dq_d)
         return _clip(self.model.inverse_dynamics(q, dq, v))
 
@@ -357,7 +374,8 @@ class AdaptiveController:
         if self.coulomb is not None and np.any(self.coulomb < 0):
             raise ValueError(f"coulomb must be >= 0, got {self.coulomb}")
         # A model that computes both terms itself does it faster (PandaModel: in C++).
-        self._terms = getattr(model, "adaptive_terms", self._model_and_kinematic_terms)
+        self._terms = _trusted(model, "adaptive_terms", self._model_and_kinematic_terms)
+        self._mass_matrix = _trusted(model, "mass_matrix")
         self.restart_average()
 
     def restart_average(self) -> None:
@@ -397,24 +415,28 @@ class AdaptiveController:
 
     def damping_gain(self, q: np.ndarray) -> np.ndarray:
         r""":math:`K_D` at ``q`` [N m s/rad], shape (7, 7): constant or :math:`\kappa\hat M(q)`."""
+        return self._damping_gain(as_vector(q, "q", N))
+
+    def _damping_gain(self, q: np.ndarray) -> np.ndarray:
         if self.K_D is not None:
             return self.K_D
-        return self.damping * self.model.mass_matrix(q)
+        return self.damping * self._mass_matrix(q)
 
     def command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
         """Torque [N m] for this period; then :math:`\\hat m` advances by ``dt``.
 
         Parameters are as for :meth:`PD.command`.
         """
-        q, dq = _state(q, dq)
-        q_d, dq_d, ddq_d = _reference(q_d, dq_d, ddq_d)
-        q_err, dq_err = q - q_d, dq - dq_d
-        dq_r, ddq_r = dq_d - self.Lambda @ q_err, ddq_d - self.Lambda @ dq_err
-        s = dq_err + self.Lambda @ q_err
+        return self._command(*_state(q, dq), *_reference(q_d, dq_d, ddq_d))
+
+    def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        dq_r = dq_d - self.Lambda @ (q - q_d)
+        ddq_r = ddq_d - self.Lambda @ (dq - dq_d)
+        s = dq - dq_r
         reference, Y = self._terms(q, dq, dq_r, ddq_r)
-        tau = reference + Y * self.m_hat - self.damping_gain(q) @ s
+        tau = reference + Y * self.m_hat - self._damping_gain(q) @ s
         if self.coulomb is not None:
-            tau = tau + self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
+            tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
         if self.adapt and (self.rest_speed == 0.0
                            or dq_d @ dq_d > self.rest_speed * self.rest_speed):
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
@@ -488,51 +510,80 @@ class CachedModel:
         self.refreshes = 0
         self._q: np.ndarray | None = None
         self._derivatives_at: np.ndarray | None = None
+        self._asked: list[float] | None = None     # the last q asked for, and its terms
+        self._answer: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         # One pass for both where the model offers it (LearnedModel: one network pass).
         self._mass_and_christoffel = getattr(
             model, "mass_and_christoffel", lambda q: (model.mass_matrix(q), model.christoffel(q)))
 
     def _terms(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        q = as_vector(q, "q", N)
-        if self._q is None or np.abs(q - self._q).max() > self.tolerance:
+        asked = q.tolist()
+        if asked == self._asked:     # a period asks several times at one q
+            return self._answer
+        if self._q is None or max(map(abs, map(operator.sub, asked, self._q_list))
+                                  ) > self.tolerance:
             self._M, self._Gamma = self._mass_and_christoffel(q)
             self._G = self.model.gravity(q)
-            self._q = q.copy()
+            self._q, self._q_list = q.copy(), asked
             self.refreshes += 1
-        if not self.first_order:
-            return self._M, self._Gamma, self._G
-        dM, dGamma, dG = self._derivative_terms()
-        step = q - self._q
-        return self._M + dM @ step, self._Gamma + dGamma @ step, self._G + dG @ step
+        if self.first_order:
+            dM, dGamma, dG = self._derivative_terms()
+            step = q - self._q
+            answer = self._M + dM @ step, self._Gamma + dGamma @ step, self._G + dG @ step
+        else:
+            answer = self._M, self._Gamma, self._G
+        self._asked, self._answer = asked, answer
+        return answer
 
     def mass_matrix(self, q) -> np.ndarray:
         r""":math:`\hat M` [kg m^2], shape (7, 7)."""
+        return self._mass_matrix(as_vector(q, "q", N))
+
+    def _mass_matrix(self, q) -> np.ndarray:
         return self._terms(q)[0]
 
     def gravity(self, q) -> np.ndarray:
         r""":math:`\hat G` [N m], shape (7,)."""
-        return self._terms(q)[2]
+        return self._terms(as_vector(q, "q", N))[2]
 
     def coriolis_vector(self, q, dq) -> np.ndarray:
         r""":math:`\hat C(q, \dot q)\dot q` [N m], shape (7,)."""
         dq = as_vector(dq, "dq", N)
-        return (self._terms(q)[1] @ dq) @ dq
+        return (self._terms(as_vector(q, "q", N))[1] @ dq) @ dq
+
+    def _bias(self, q, dq) -> np.ndarray:
+        r""":math:`\hat C\dot q + \hat G`, the inverse dynamics at rest in acceleration."""
+        _, Gamma, G = self._terms(q)
+        return (Gamma @ dq) @ dq + G
 
     def reference_torque(self, q, dq, dq_r, ddq_r) -> np.ndarray:
         r""":math:`\hat M\ddot q_r + \hat C(q, \dot q)\dot q_r + \hat G` [N m], shape (7,)."""
+        return self._reference_torque(as_vector(q, "q", N), *_rates(_REFERENCE, dq, dq_r, ddq_r))
+
+    def _reference_torque(self, q, dq, dq_r, ddq_r) -> np.ndarray:
         M, Gamma, G = self._terms(q)
-        C = Gamma @ as_vector(dq, "dq", N)
-        return M @ as_vector(ddq_r, "ddq_r", N) + C @ as_vector(dq_r, "dq_r", N) + G
+        return M @ ddq_r + (Gamma @ dq) @ dq_r + G
+
+    def adaptive_terms(self, q, dq, dq_r, ddq_r) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`reference_torque` and the payload regressor :math:`Y_m`
+        (:func:`point_mass_regressor`) together, the inputs checked once."""
+        return self._adaptive_terms(as_vector(q, "q", N), *_rates(_REFERENCE, dq, dq_r, ddq_r))
+
+    def _adaptive_terms(self, q, dq, dq_r, ddq_r) -> tuple[np.ndarray, np.ndarray]:
+        return self._reference_torque(q, dq, dq_r, ddq_r), _PAYLOAD._regressor(q, dq, dq_r, ddq_r)
 
     def inverse_dynamics(self, q, dq, ddq) -> np.ndarray:
         r""":math:`\hat M\ddot q + \hat C\dot q + \hat G` [N m], shape (7,)."""
-        return self.reference_torque(q, dq, dq, ddq)
+        q = as_vector(q, "q", N)
+        dq, ddq = _rates(("dq", "ddq"), dq, ddq)
+        return self._terms(q)[0] @ ddq + self._bias(q, dq)
 
     def forward_dynamics(self, q, dq, tau) -> np.ndarray:
         r""":math:`\hat M^{-1}(\tau - \hat C\dot q - \hat G)` [rad/s^2], shape (7,)."""
-        M = self._terms(q)[0]
-        bias = self.inverse_dynamics(q, dq, np.zeros(N))
-        return spd_solve(M, as_vector(tau, "tau", N) - bias)
+        return self._forward_dynamics(as_vector(q, "q", N), *_rates(("dq", "tau"), dq, tau))
+
+    def _forward_dynamics(self, q, dq, tau) -> np.ndarray:
+        return spd_solve(self._terms(q)[0], tau - self._bias(q, dq))
 
     def forward_dynamics_derivatives(self, q, dq, tau
                                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -46,6 +46,8 @@ _JOINT_ANGLES = Bounds(robot.joint_limits().q_min, robot.joint_limits().q_max, "
                        tol=Q_TOLERANCE)
 _VALID_STATE = StateBounds(_JOINT_ANGLES)    # the loop's fast path for q and its rates
 _REFERENCE = ("dq", "dq_r", "ddq_r")         # the names of the adaptive law's rates
+_ZERO = np.zeros(N)
+_ZERO.setflags(write=False)
 
 
 def _rate(x, name: str) -> np.ndarray:
@@ -181,6 +183,8 @@ class PandaModel:
         return _JOINT_ANGLES(q, "q")
 
     def _state(self, names: tuple[str, ...], q, *rates) -> tuple[np.ndarray, ...]:
+        if self._open and _VALID_STATE(q, *rates):
+            return (q, *rates)
         self._check_open()
         return _state(names, q, *rates)
 
@@ -204,7 +208,14 @@ class PandaModel:
         ndarray, shape (7, 7)
             [kg m^2].
         """
-        return pin.crba(self._arm, self._arm_data, self._q(q))
+        return self._mass_matrix(self._q(q))
+
+    def _mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        return pin.crba(self._arm, self._arm_data, q)
+
+    def _bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        r""":math:`C\dot q + G`, the inverse dynamics at rest in acceleration."""
+        return pin.rnea(self._arm, self._arm_data, q, dq, _ZERO)
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """Gravity torque :math:`G(q)` [N m], shape (7,)."""
@@ -293,8 +304,11 @@ class PandaModel:
         Y_m : ndarray, shape (7,)
             [N m/kg].
         """
-        state = self._checked_reference(q, dq, dq_r, ddq_r)
-        return self._reference_torque(*state), self.payload._regressor(*state)
+        return self._adaptive_terms(*self._checked_reference(q, dq, dq_r, ddq_r))
+
+    def _adaptive_terms(self, q, dq, dq_r, ddq_r) -> tuple[np.ndarray, np.ndarray]:
+        return self._reference_torque(q, dq, dq_r, ddq_r), self.payload._regressor(q, dq, dq_r,
+                                                                                   ddq_r)
 
     def payload_dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""What one more kilogram at the grasp point adds to :math:`M` and to :math:`c + G`.
@@ -322,7 +336,10 @@ class PandaModel:
 
         Featherstone's articulated-body algorithm: :math:`O(n)`, no matrix inverted.
         """
-        return pin.aba(self._arm, self._arm_data, *self._state(("dq", "tau"), q, dq, tau))
+        return self._forward_dynamics(*self._state(("dq", "tau"), q, dq, tau))
+
+    def _forward_dynamics(self, q, dq, tau) -> np.ndarray:
+        return pin.aba(self._arm, self._arm_data, q, dq, tau)
 
     def forward_dynamics_derivatives(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
                                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -371,7 +388,17 @@ def loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq:
     """
     q, dq, tau = _state(("dq", "tau"), q, dq, tau)
     m = as_positive(payload_mass, "payload_mass", allow_zero=True)
-    M, bias = model.mass_matrix(q), model.inverse_dynamics(q, dq, np.zeros(N))
+    return _loaded_forward_dynamics(model, payload, q, dq, tau, m)
+
+
+def _loaded_forward_dynamics(model, payload: PointMassPayload, q: np.ndarray, dq: np.ndarray,
+                             tau: np.ndarray, m: float) -> np.ndarray:
+    """:func:`loaded_forward_dynamics` of checked inputs (a model's private twins of
+    ``mass_matrix`` and of its inverse dynamics at rest, ``_bias``, where it has them)."""
+    if hasattr(model, "_bias"):
+        M, bias = model._mass_matrix(q), model._bias(q, dq)
+    else:
+        M, bias = model.mass_matrix(q), model.inverse_dynamics(q, dq, _ZERO)
     if m > 0:
         M_1, b_1 = payload._dynamics(q, dq)
         M, bias = M + m * M_1, bias + m * b_1

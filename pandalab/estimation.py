@@ -41,7 +41,7 @@ from scipy import stats
 from pandalab import robot
 from pandalab._checks import MIN_STD, as_float_in, as_positive, as_std, as_vector
 from pandalab._linalg import spd_inverse
-from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
+from pandalab.dynamics import PointMassPayload, _loaded_forward_dynamics
 from pandalab.landmark import (  # noqa: F401  (their older address)
     SHARED_BIAS_DEPTH,
     SHARED_BIAS_PIXEL,
@@ -75,6 +75,12 @@ def friction_estimate(coulomb: np.ndarray, dq: np.ndarray) -> np.ndarray:
     0.007 kg m^2 is 20 rad/s^2).
     """
     return coulomb * np.tanh(dq / FRICTION_SMOOTHING_ESTIMATE)
+
+
+def _input(tau, payload_mass) -> tuple[np.ndarray, float]:
+    """The torque [N m] and payload [kg] of a prediction, checked."""
+    return (as_vector(tau, "tau", N),
+            as_float_in(payload_mass, "payload_mass", 0.0, 10.0, "kg"))
 
 
 def gate_threshold(n: int = N, false_alarm: float = 1e-4) -> float:
@@ -146,6 +152,10 @@ class JointFilter:
         # make R, and with it the innovation covariance, singular.
         self.sigma_q = as_std(sigma_q, "sigma_q", 1.0)
         self.model = model
+        # The model's private twin for checked inputs, where it has one.
+        self._forward_dynamics = (None if model is None else
+                                  getattr(model, "_forward_dynamics", None)
+                                  or model.forward_dynamics)
         default_acc = 0.5 if model is not None else 20.0
         self.sigma_acc = as_std(default_acc if sigma_acc is None else sigma_acc,
                                 "sigma_acc", 1e4)
@@ -166,8 +176,9 @@ class JointFilter:
 
     def _build(self, q0: np.ndarray, dq0: np.ndarray) -> KalmanFilter:
         dt, eye, zero = self.dt, np.eye(N), np.zeros((N, N))
-        kf = ReadingsFirstKalmanFilter(dim_x=2 * N, dim_z=N if self.sigma_dq is None else 2 * N,
-                                       dim_u=N)
+        # Position readings alone keep every joint's filter apart (PerJointKalmanFilter).
+        kf = (PerJointKalmanFilter(N) if self.sigma_dq is None
+              else ReadingsFirstKalmanFilter(dim_x=2 * N, dim_z=2 * N, dim_u=N))
         kf.x = np.r_[q0, dq0].reshape(-1, 1)
         kf.F = np.block([[eye, dt * eye], [zero, eye]])
         kf.B = np.vstack([dt**2 * eye, dt * eye])
@@ -197,18 +208,23 @@ class JointFilter:
     def predicted_acceleration(self, tau: np.ndarray, payload_mass: float = 0.0) -> np.ndarray:
         """The model's :math:`\\ddot q` at the current estimate (zero without a model),
         with a point mass of ``payload_mass`` [kg] at the grasp point."""
+        return self._predicted_acceleration(*_input(tau, payload_mass))
+
+    def _predicted_acceleration(self, tau: np.ndarray, payload_mass: float) -> np.ndarray:
         if self.model is None:
             return np.zeros(N)
         # The estimate may overshoot a limit by noise; the model is queried inside them.
-        q, dq = np.clip(self.q, self.limits.q_min, self.limits.q_max), self.dq
+        x = self.kf.x[:, 0]
+        q = np.minimum(np.maximum(x[:N], self.limits.q_min), self.limits.q_max)
+        dq = x[N:].copy()
         if self.coulomb is not None:
             tau = tau - friction_estimate(self.coulomb, dq)
         if payload_mass == 0.0 or not self.carry_payload:
-            return self.model.forward_dynamics(q, dq, tau)
+            return self._forward_dynamics(q, dq, tau)
         if self._payload_terms is None:
             self._payload_terms = PointMassPayload()
-        return loaded_forward_dynamics(self.model, self._payload_terms, q, dq, tau,
-                                       payload_mass)
+        return _loaded_forward_dynamics(self.model, self._payload_terms, q, dq, tau,
+                                        payload_mass)
 
     def predict(self, tau: np.ndarray, payload_mass: float = 0.0) -> None:
         """Propagate one period under the commanded torque ``tau`` [N m], shape (7,).
@@ -216,10 +232,11 @@ class JointFilter:
         ``payload_mass`` [kg], in [0, 10]: the estimated mass in the hand (ignored
         without a model, or when the filter was built with ``carry_payload=False``).
         """
-        tau = as_vector(tau, "tau", N)
-        payload_mass = as_float_in(payload_mass, "payload_mass", 0.0, 10.0, "kg")
+        self._predict(*_input(tau, payload_mass))
+
+    def _predict(self, tau: np.ndarray, payload_mass: float) -> None:
         # x = F x + B u;  P = F P F' + Q
-        self.kf.predict(u=self.predicted_acceleration(tau, payload_mass).reshape(-1, 1))
+        self.kf.predict(u=self._predicted_acceleration(tau, payload_mass).reshape(-1, 1))
 
     def update(self, q_measured: np.ndarray, dq_measured: np.ndarray | None = None) -> bool:
         """Correct with one reading of the encoders (and of the velocities, if configured).
@@ -295,3 +312,127 @@ class ReadingsFirstKalmanFilter(KalmanFilter):
             return
         z = np.reshape(np.asarray(z, dtype=float), self.dim_z)
         self.correct(z, *self.innovation(z))
+
+
+class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
+    r"""filterpy's Kalman filter of ``n`` joints' angles and velocities that run apart.
+
+    With :math:`x = [q, \dot q]`, :math:`H = [I \; 0]`,
+
+    .. math:: F = \begin{bmatrix} I & f I \\ 0 & I \end{bmatrix}, \quad
+              B = \begin{bmatrix} b_q I \\ b_v I \end{bmatrix}, \quad
+              Q = \begin{bmatrix} Q_{qq} I & Q_{qv} I \\ Q_{qv} I & Q_{vv} I
+              \end{bmatrix}
+
+    and diagonal :math:`R` (scalars :math:`f, b, Q` and the entries of :math:`R`
+    read from the matrices), a covariance made of four diagonal blocks,
+    :math:`P = [\operatorname{diag} a, \operatorname{diag} b; \operatorname{diag} b,
+    \operatorname{diag} c]`, stays so through every predict and update: the filter
+    is ``n`` two-state filters that share only their input. :meth:`predict` and
+    :meth:`update` then compute them on those diagonals, all joints at once,
+
+    .. math:: a^- = a + 2 f b + f^2 c + Q_{qq}, \quad b^- = b + f c + Q_{qv}, \quad
+              c^- = c + Q_{vv};
+    .. math:: s = a + r, \quad k = (a, b)/s, \quad
+              (a, b, c)^+ = (a r/s, \; b r/s, \; c - b^2/s),
+
+    on filterpy's own ``x`` and ``P`` (changed in place), setting its ``K``, ``S``,
+    ``SI``, ``y``, priors and posteriors as filterpy does. The update is filterpy's
+    Joseph form for the optimal gain, written out per joint; both stay positive
+    definite. While ``F``, ``B``, ``Q``, ``R``, ``H`` and ``P`` do not have that form
+    (or one of them is replaced by a matrix that lacks it) the filter is
+    filterpy's general one.
+
+    Parameters
+    ----------
+    n : int
+        Joints (the state has ``2 n`` entries, the readings and the input ``n``).
+    """
+
+    def __init__(self, n: int):
+        super().__init__(dim_x=2 * n, dim_z=n, dim_u=n)
+        self._checked: tuple | None = None      # the matrices the diagonals were read from
+        self._diagonals: tuple | None = None
+
+    def _per_joint(self) -> tuple | None:
+        """The views and scalars of the per-joint form, or None where it does not hold."""
+        c = self._checked
+        if (c is None or self.P is not c[5] or self.Q is not c[2] or self.F is not c[0]
+                or self.B is not c[1] or self.R is not c[3] or self.H is not c[4]):
+            self._checked = (self.F, self.B, self.Q, self.R, self.H, self.P)
+            self._diagonals = self._read_diagonals()
+        return self._diagonals
+
+    def _read_diagonals(self) -> tuple | None:
+        n, F, B, Q, R, P = self.dim_z, self.F, self.B, self.Q, self.R, self.P
+        eye, zero = np.eye(n), np.zeros((n, n))
+        f, b_q, b_v = F[0, n], B[0, 0], B[n, 0]
+        blocks = [Q[0, 0], Q[0, n], Q[n, n]]
+        if not (self.H is self._readings_first and self._alpha_sq == 1.0
+                and B.shape == (2 * n, n) and P.flags.c_contiguous and P.dtype == np.float64
+                and np.array_equal(F, np.block([[eye, f * eye], [zero, eye]]))
+                and np.array_equal(B, np.vstack([b_q * eye, b_v * eye]))
+                and np.array_equal(Q, np.block([[blocks[0] * eye, blocks[1] * eye],
+                                                [blocks[1] * eye, blocks[2] * eye]]))
+                and np.array_equal(R, np.diag(np.diag(R)))
+                and np.array_equal(P, _four_diagonals(P, n))):
+            return None
+        flat, step = P.reshape(-1), 2 * n + 1   # (i, j) of P is flat[2 n i + j]
+        a, b, b_t, c = (flat[start:start + n * step:step]
+                        for start in (0, n, 2 * n * n, 2 * n * n + n))
+        return a, b, b_t, c, np.diag(R).copy(), f, b_q, b_v, *blocks
+
+    def predict(self, u=None, B=None, F=None, Q=None) -> None:
+        """filterpy's predict; per joint when it holds and no matrix is passed in."""
+        diagonals = None if B is not None or F is not None or Q is not None or u is None \
+            else self._per_joint()
+        if diagonals is None:
+            super().predict(u, B, F, Q)
+            return
+        a, b, b_t, c, _, f, b_q, b_v, Q_qq, Q_qv, Q_vv = diagonals
+        n, u = self.dim_z, np.reshape(u, -1)
+        x_q, x_v = self.x[:n, 0], self.x[n:, 0]
+        x_q += f * x_v + b_q * u                  # x = F x + B u
+        x_v += b_v * u
+        a += (2.0 * f) * b + (f * f) * c + Q_qq   # P = F P F' + Q
+        b += f * c + Q_qv
+        b_t[:] = b
+        c += Q_vv
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def correct(self, z: np.ndarray, y: np.ndarray, S: np.ndarray, S_inv: np.ndarray) -> None:
+        """The update with :meth:`innovation`'s ``y``, ``S`` and ``S_inv`` for ``z``."""
+        diagonals = self._per_joint()
+        if diagonals is None:
+            super().correct(z, y, S, S_inv)
+            return
+        a, b, b_t, c, r, *_ = diagonals
+        n, s = self.dim_z, S.diagonal()
+        k_q, k_v = a / s, b / s
+        self.x[:n, 0] += k_q * y
+        self.x[n:, 0] += k_v * y
+        K = np.zeros((2 * n, n))
+        flat = K.reshape(-1)          # (i, i) and (n + i, i) of K
+        flat[:n * n:n + 1], flat[n * n::n + 1] = k_q, k_v
+        c -= k_v * b
+        shrink = r / s
+        a *= shrink
+        b *= shrink
+        b_t[:] = b
+        self.y, self.S, self.SI, self.K, self.z = y[:, None], S, S_inv, K, z[:, None].copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+
+    def innovation(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``y = z - H x``, :math:`S` and :math:`S^{-1}` (diagonal, per joint)."""
+        diagonals = self._per_joint()
+        if diagonals is None:
+            return super().innovation(z)
+        s = diagonals[0] + diagonals[4]
+        return z - self.x[:self.dim_z, 0], np.diag(s), np.diag(1.0 / s)
+
+
+def _four_diagonals(P: np.ndarray, n: int) -> np.ndarray:
+    """``P`` with only the diagonals of its four (n, n) blocks kept."""
+    mask = np.tile(np.eye(n, dtype=bool), (2, 2))
+    return np.where(mask, P, 0.0)

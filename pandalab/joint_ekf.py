@@ -276,7 +276,7 @@ class JointEKF:
         tau = as_vector(tau, "tau", N)
         x, dt = self.kf.x[:, 0], self.dt
         # The estimate may overshoot a limit by noise; the model is queried inside them.
-        q = np.clip(x[:N], self.limits.q_min, self.limits.q_max)
+        q = np.minimum(np.maximum(x[:N], self.limits.q_min), self.limits.q_max)
         dq = x[N:2 * N]
         if self._d.stop > 2 * N:
             tau = tau + x[self._d]

@@ -18,18 +18,20 @@ what happened, with the simulator's truth beside what the software believed.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_positive
+from pandalab._checks import as_positive, as_vector
 from pandalab.control import AdaptiveController, EstimatedPayloadModel, saturated_periods
 from pandalab.dynamics import Q_TOLERANCE
 
 N = robot.N_JOINTS
 _Q_MIN, _Q_MAX = robot.joint_limits().q_min, robot.joint_limits().q_max
+_LOWEST, _HIGHEST = (_Q_MIN - Q_TOLERANCE).tolist(), (_Q_MAX + Q_TOLERANCE).tolist()
 
 
 def _steps(trajectory, duration: float | None, dt: float) -> int:
@@ -87,6 +89,12 @@ class RobotSoftware:
         # payload (JointEKF estimates its own): neither gets the payload input.
         self._payload_input = (getattr(joint_filter, "carry_payload", False) and not isinstance(
             getattr(joint_filter, "model", None), EstimatedPayloadModel))
+        # Checked once, here at the edge: the reading (by the filter's update, or
+        # below without one) and the reference (by the trajectory). Inside, the
+        # controller's and the filter's private twins, for inputs already checked.
+        self._command = getattr(controller, "_command", controller.command)
+        self._predict = (getattr(joint_filter, "_predict", None) if self._payload_input
+                         else None) or getattr(joint_filter, "predict", None)
 
     def follow(self, trajectory, duration: float | None = None) -> None:
         """Track ``trajectory`` from its start, held at its end, for ``duration`` [s]
@@ -113,7 +121,8 @@ class RobotSoftware:
                 self.joint_filter.update(reading.q)
             self.q, self.dq = self.joint_filter.q, self.joint_filter.dq
         elif reading is not None:
-            self.q, self.dq = reading.q, reading.dq
+            self.q, self.dq = as_vector(reading.q, "reading.q", N), as_vector(reading.dq,
+                                                                             "reading.dq", N)
         elif self.q is None:
             raise RuntimeError("no joint reading yet and no filter to predict one")
         return self.q, self.dq
@@ -121,12 +130,12 @@ class RobotSoftware:
     def command(self) -> np.ndarray:
         """The torque for the state :meth:`estimate` returned, then the filter's
         prediction and the next period."""
-        tau = self.controller.command(self.q, self.dq, *self.reference)
+        tau = self._command(self.q, self.dq, *self.reference)
         if self.joint_filter is not None:
             if self._payload_input:
-                self.joint_filter.predict(tau, getattr(self.controller, "m_hat", 0.0))
+                self._predict(tau, float(getattr(self.controller, "m_hat", 0.0)))
             else:
-                self.joint_filter.predict(tau)
+                self._predict(tau)
         self.k += 1
         return tau
 
@@ -143,10 +152,13 @@ def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
     ``t`` is the time into this run [s], ``clock`` the simulator's (``sim.t``): a
     run is often one motion of many, and its own time alone does not say when.
     """
+    values = q.tolist()
+    if (max(map(abs, map(operator.sub, values, q_d.tolist()))) <= max_error
+            and all(map(operator.le, _LOWEST, values))
+            and all(map(operator.le, values, _HIGHEST))):
+        return None
     error = np.abs(q - q_d)
     outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
-    if error.max() <= max_error and not len(outside):
-        return None
     when = (f"t = {t:.3f} s" if clock is None
             else f"t = {clock:.3f} s ({t:.3f} s into this motion)")
     if error.max() > max_error:

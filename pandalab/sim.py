@@ -430,7 +430,7 @@ class PandaSim(OwnsClient):
         """
         c = self.client
         tau_max = self.limits.tau_max * self.faults.torque_scale
-        tau = np.clip(as_vector(tau, "tau", 7), -tau_max, tau_max)
+        tau = np.minimum(np.maximum(as_vector(tau, "tau", 7), -tau_max), tau_max)
         self.tau_commanded = tau
         applied = tau
         if self.friction.kind == "viscous":

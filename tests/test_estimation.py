@@ -9,6 +9,7 @@ from pandalab.estimation import (
     SMALLEST_STD,
     JointFilter,
     LandmarkFilter,
+    PerJointKalmanFilter,
     gate_threshold,
 )
 from pandalab.perception import Detection
@@ -200,27 +201,72 @@ def test_the_gate_distance_is_the_innovation_of_filterpy(sigma_dq, rng):
         f.update(z[:7], None if sigma_dq is None else z[7:])
 
 
+def _agree(ours, reference, names) -> None:
+    """Each attribute equal to rounding, relative to the largest entry of filterpy's."""
+    for name in names:
+        expected = getattr(reference, name)
+        np.testing.assert_allclose(getattr(ours, name), expected, rtol=1e-9,
+                                   atol=1e-12 * np.abs(expected).max(), err_msg=name)
+
+
 @pytest.mark.parametrize("sigma_dq", [None, 0.05])
 def test_the_joint_filters_update_is_filterpys(sigma_dq, rng):
-    """ReadingsFirstKalmanFilter's update, in slices of P, against filterpy's own on
-    the same filter: estimates, covariances, gains and likelihoods agree to rounding."""
+    """The joint filter's predict and update (per joint without velocity readings,
+    in slices of P with them) against filterpy's own on the same filter: estimates,
+    covariances, gains and likelihoods agree to rounding over 200 steps."""
     from filterpy.kalman import KalmanFilter
 
     ours = JointFilter(1e-3, 1e-3, sigma_dq=sigma_dq).kf
+    assert isinstance(ours, PerJointKalmanFilter) == (sigma_dq is None)
     reference = KalmanFilter(dim_x=14, dim_z=ours.dim_z, dim_u=7)
     for name in ("x", "F", "B", "Q", "P", "H", "R"):
         setattr(reference, name, getattr(ours, name).copy())
-    for _ in range(50):
+    for _ in range(200):
         u = rng.normal(0.0, 5.0, (7, 1))
         ours.predict(u=u)
         reference.predict(u=u)
+        _agree(ours, reference, ("x_prior", "P_prior"))
         z = reference.x[:ours.dim_z, 0] + rng.normal(0.0, 1e-3, ours.dim_z)
         ours.update(z)
         reference.update(z.reshape(-1, 1))
-        for name in ("x", "P", "K", "S", "y"):
-            np.testing.assert_allclose(getattr(ours, name), getattr(reference, name),
-                                       rtol=1e-10, atol=1e-15, err_msg=name)
-        assert ours.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-10)
+        _agree(ours, reference, ("x", "P", "K", "S", "SI", "y", "x_post", "P_post"))
+        assert ours.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-9)
+
+
+def test_the_per_joint_filter_keeps_the_joints_apart(rng):
+    """Every covariance the per-joint filter computes has only its four diagonals:
+    the entries coupling two joints stay exactly zero, and the form is detected."""
+    f = JointFilter(1e-3, 1e-3)
+    coupling = ~np.tile(np.eye(7, dtype=bool), (2, 2))
+    for _ in range(100):
+        f.predict(rng.normal(0.0, 5.0, 7))
+        f.update(f.q + rng.normal(0.0, 1e-3, 7))
+        assert f.kf._per_joint() is not None
+        assert np.all(f.P[coupling] == 0.0)
+        assert np.all(np.linalg.eigvalsh(f.P) > 0)
+
+
+def test_a_coupled_matrix_makes_the_per_joint_filter_filterpys(rng):
+    """A Q that couples joints is not of the per-joint form: the filter then runs
+    filterpy's general equations, and agrees with filterpy from there on."""
+    from filterpy.kalman import KalmanFilter
+
+    ours = JointFilter(1e-3, 1e-3).kf
+    coupled = ours.Q.copy()
+    coupled[0, 1] = coupled[1, 0] = 0.5 * coupled[0, 0]
+    ours.Q = coupled
+    reference = KalmanFilter(dim_x=14, dim_z=7, dim_u=7)
+    for name in ("x", "F", "B", "Q", "P", "H", "R"):
+        setattr(reference, name, getattr(ours, name).copy())
+    for _ in range(20):
+        u = rng.normal(0.0, 5.0, (7, 1))
+        ours.predict(u=u)
+        reference.predict(u=u)
+        z = reference.x[:7, 0] + rng.normal(0.0, 1e-3, 7)
+        ours.update(z)
+        reference.update(z.reshape(-1, 1))
+        assert ours._per_joint() is None
+        _agree(ours, reference, ("x", "P", "K"))
 
 
 def test_an_h_put_in_later_gets_filterpys_general_update(rng):
