@@ -127,26 +127,26 @@ class StateBounds:
     """
 
     def __init__(self, joints: Bounds):
-        self._joints = joints
+        self._low, self._high = joints._low, joints._high
         self._shape = (joints._n,)
 
     def __call__(self, q, *rates) -> bool:
         shape = self._shape
-        if type(q) is not np.ndarray or q.shape != shape or q.dtype is not _FLOAT64:
+        if type(q) is not np.ndarray or q.dtype is not _FLOAT64 or q.shape != shape:
             return False
         values = q.tolist()
-        if not (all(map(operator.le, self._joints._low, values))
-                and all(map(operator.le, values, self._joints._high))):
+        if not (all(map(operator.le, self._low, values))
+                and all(map(operator.le, values, self._high))):
             return False
         values = []
         for x in rates:
-            if type(x) is not np.ndarray or x.shape != shape or x.dtype is not _FLOAT64:
+            if type(x) is not np.ndarray or x.dtype is not _FLOAT64 or x.shape != shape:
                 return False
             values += x.tolist()
         # All rates in one list: a finite sum means finite entries (or an overflow,
-        # which the slow path decides); then min and max are exact.
-        return not values or (math.isfinite(sum(values)) and -RATE_BOUND <= min(values)
-                              and max(values) <= RATE_BOUND)
+        # which the slow path decides); then the largest magnitude is exact.
+        return not values or (math.isfinite(sum(values))
+                              and max(map(abs, values)) <= RATE_BOUND)
 
 
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:

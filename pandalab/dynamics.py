@@ -183,8 +183,8 @@ class PandaModel:
         return _JOINT_ANGLES(q, "q")
 
     def _state(self, names: tuple[str, ...], q, *rates) -> tuple[np.ndarray, ...]:
-        if self._open and _VALID_STATE(q, *rates):
-            return (q, *rates)
+        """The checks of a query: the queries inline the fast path, ``self._open and
+        _VALID_STATE(q, *rates)``, and call this when it fails."""
         self._check_open()
         return _state(names, q, *rates)
 
@@ -223,8 +223,9 @@ class PandaModel:
 
     def coriolis_vector(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         r"""Velocity torque :math:`c = C(q, \dot q)\dot q` [N m], shape (7,): one query."""
-        q, dq = self._state(("dq",), q, dq)
-        return pin.rnea(self._free, self._free_data, q, dq, np.zeros(N))
+        if not (self._open and _VALID_STATE(q, dq)):
+            q, dq = self._state(("dq",), q, dq)
+        return pin.rnea(self._free, self._free_data, q, dq, _ZERO)
 
     def christoffel(self, q: np.ndarray) -> np.ndarray:
         r"""Christoffel symbols of the first kind :math:`\Gamma_{ijk}(q)`, shape (7, 7, 7).
@@ -243,7 +244,9 @@ class PandaModel:
         The Christoffel choice: :math:`\dot M - 2C` is skew-symmetric and
         :math:`C \dot q` equals the velocity terms of the inverse dynamics.
         """
-        return pin.computeCoriolisMatrix(self._arm, self._arm_data, *self._state(("dq",), q, dq))
+        if not (self._open and _VALID_STATE(q, dq)):
+            q, dq = self._state(("dq",), q, dq)
+        return pin.computeCoriolisMatrix(self._arm, self._arm_data, q, dq)
 
     def _checked_reference(self, q, dq, dq_r, ddq_r):
         return self._state(_REFERENCE, q, dq, dq_r, ddq_r)
@@ -329,14 +332,18 @@ class PandaModel:
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         r"""Torque for a motion, :math:`\tau = M\ddot q + C\dot q + G` [N m], shape (7,)."""
-        return pin.rnea(self._arm, self._arm_data, *self._state(("dq", "ddq"), q, dq, ddq))
+        if not (self._open and _VALID_STATE(q, dq, ddq)):
+            q, dq, ddq = self._state(("dq", "ddq"), q, dq, ddq)
+        return pin.rnea(self._arm, self._arm_data, q, dq, ddq)
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         r"""Acceleration under a torque, :math:`\ddot q = M^{-1}(\tau - C\dot q - G)` [rad/s^2].
 
         Featherstone's articulated-body algorithm: :math:`O(n)`, no matrix inverted.
         """
-        return self._forward_dynamics(*self._state(("dq", "tau"), q, dq, tau))
+        if not (self._open and _VALID_STATE(q, dq, tau)):
+            q, dq, tau = self._state(("dq", "tau"), q, dq, tau)
+        return pin.aba(self._arm, self._arm_data, q, dq, tau)
 
     def _forward_dynamics(self, q, dq, tau) -> np.ndarray:
         return pin.aba(self._arm, self._arm_data, q, dq, tau)
