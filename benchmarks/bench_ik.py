@@ -1,8 +1,12 @@
-"""Inverse kinematics of the Panda: ``kinematics.ik`` beside PyBullet and the Robotics Toolbox.
+"""Inverse kinematics of the Panda: ``kinematics.ik`` beside PyBullet, the Robotics Toolbox
+and frankik.
 
 Every solver gets the same targets: the grasp-frame poses of ``--n`` configurations
 drawn uniformly inside the joint limits (so every target is reachable), with the
-middle of the joint ranges as first guess.  A solve succeeds when the returned
+middle of the joint ranges as first guess or posture.  ``kinematics.ik`` runs in two
+set-ups: without ``q0`` (the closed form of ``analytic_ik``, descents only where it
+finds nothing) and with ``q0`` = the middle of the ranges (a descent from it first, as
+a caller tracking a configuration gets).  A solve succeeds when the returned
 configuration is within the joint limits and puts the grasp frame within 0.1 mm and
 1 mrad of the target, measured with pandalab's forward kinematics (the modified-DH
 chain, which a test matches to PyBullet's link frames).  Failed solves count as an
@@ -23,8 +27,17 @@ Peers (``benchmarks/requirements-peers.txt``):
 * Robotics Toolbox for Python, ``rtb.models.Panda().ik_LM`` (C++ Levenberg-Marquardt,
   Chan's damping, its defaults of 30 iterations x 100 searches, limits enforced) on the
   ``panda_hand`` frame: its Panda has no grasp frame, so it is given our hand pose
-  of the target configuration (frames checked to agree first) and tol = 5e-9 on its
-  E = e^T e / 2, which is what our tolerances 1e-5 m and 1e-4 rad give.
+  of the target configuration (frames checked to agree first), in three set-ups of the
+  tolerance on its E = e^T e / 2: 5e-9, which is what our tolerances 1e-5 m and
+  1e-4 rad give; 1e-12; and its default (1e-6), which leaves many solves outside
+  0.1 mm.
+* frankik 1.0.1, ``FrankaKinematics(RobotType.PANDA).inverse`` (C++, the analytical
+  solver of He and Liu with q7 sampled): ``global_solution=True`` (all branches at each
+  sample, the one nearest q0 kept), ``q7_sample_interval=360`` (degrees) and
+  ``q7_sample_size=60``, so that the samples cover joint 7's whole range; the second
+  set-up keeps its default sampling (an interval of 40 degrees), which finds about
+  half the targets.  Its ``ik`` takes the flange pose (checked first), so it is given
+  our grasp pose with the flange-to-grasp transform as ``tcp_offset``.
 
     python benchmarks/bench_ik.py [--n 1000] [--seed 0] [--json out.json]
 """
@@ -76,10 +89,10 @@ class Targets:
         self.quat = Rotation.from_matrix(self.T[:, :3, :3]).as_quat()   # PyBullet: x, y, z, w
 
 
-def pandalab_solver(targets: Targets) -> Solver:
+def pandalab_solver(targets: Targets, q0: np.ndarray | None = None) -> Solver:
     def solve(i: int):
         try:
-            return kinematics.ik(targets.T[i])
+            return kinematics.ik(targets.T[i], q0)
         except IKError:
             return None
     return solve
@@ -145,8 +158,8 @@ class PyBulletIK:
         return q
 
 
-def rtb_solver(targets: Targets) -> Solver | str:
-    """``ik_LM`` of rtb's Panda on the hand frame, or why it is unavailable."""
+def rtb_solvers(targets: Targets) -> dict[str, Solver] | str:
+    """``ik_LM`` of rtb's Panda on the hand frame in three set-ups, or why unavailable."""
     try:
         import roboticstoolbox as rtb
     except ImportError as exc:
@@ -159,12 +172,44 @@ def rtb_solver(targets: Targets) -> Solver | str:
           f"max |dT| = {mismatch:.1e}")
     if mismatch > 1e-9:
         return f"rtb's panda_hand frame differs from ours by {mismatch:.2e}"
+    q0 = np.array(kinematics.Q_MIDDLE)       # writable: rtb's bindings refuse read-only
+
+    def solver(**tolerance) -> Solver:
+        def solve(i: int):
+            return np.array(panda.ik_LM(targets.T_hand[i], end="panda_hand", q0=q0,
+                                        joint_limits=True, **tolerance).q)
+        return solve
+    return {"rtb Panda.ik_LM (C++), tol 5e-9": solver(tol=5e-9),
+            "rtb Panda.ik_LM (C++), tol 1e-12": solver(tol=1e-12),
+            "rtb Panda.ik_LM (C++), default tol": solver()}
+
+
+def frankik_solvers(targets: Targets) -> dict[str, Solver] | str:
+    """frankik's ``inverse`` on the flange pose, in two set-ups, or why unavailable."""
+    try:
+        import frankik
+    except ImportError as exc:
+        return f"frankik not importable ({exc})"
+    check = targets.q_true[:5]
+    # frankik.ik takes the flange pose (its fk returns a frame 0.1034 m beyond the hand).
+    miss = max(np.nanmin(np.abs(frankik.ik_full(kinematics.fk(q, "flange"), q, q[6]) - q)
+                         .max(axis=1)) for q in check)
+    print(f"frankik ik_full of our flange pose at {len(check)} configurations: "
+          f"max |q - q_true| = {miss:.1e}")
+    if not miss < 1e-9:
+        return f"frankik's ik does not invert our flange frame ({miss:.2e})"
+    T_flange_grasp = np.linalg.inv(kinematics.fk(check[0], "flange")) @ kinematics.fk(check[0])
+    panda = frankik.FrankaKinematics(robot_type=frankik.RobotType.PANDA)
     q0 = np.array(kinematics.Q_MIDDLE)
 
-    def solve(i: int):
-        return np.array(panda.ik_LM(targets.T_hand[i], end="panda_hand", q0=q0, tol=5e-9,
-                                    joint_limits=True).q)
-    return solve
+    def solver(**sampling) -> Solver:
+        def solve(i: int):
+            return panda.inverse(targets.T[i], q0=q0, tcp_offset=T_flange_grasp,
+                                 global_solution=True, **sampling)
+        return solve
+    return {"frankik (C++), q7 over 360 deg": solver(q7_sample_interval=360,
+                                                     q7_sample_size=60),
+            "frankik (C++), its q7 defaults": solver()}
 
 
 def pose_errors(q: np.ndarray | None, T: np.ndarray) -> tuple[float, float]:
@@ -175,15 +220,22 @@ def pose_errors(q: np.ndarray | None, T: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
 
 
+def percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile``, inf where it falls between two failed (infinite) solves."""
+    with np.errstate(invalid="ignore"):          # inf - inf in the interpolation
+        value = float(np.percentile(x, q))
+    return np.inf if np.isnan(value) else value
+
+
 def summarize(qs: list, times: list[float], targets: Targets) -> dict:
     errors = np.array([pose_errors(q, T) for q, T in zip(qs, targets.T, strict=True)])
     inside = np.array([q is not None and within_limits(q) for q in qs])
     success = inside & (errors[:, 0] <= TOL_POSITION) & (errors[:, 1] <= TOL_ORIENTATION)
     position, orientation = errors.T * 1e3                  # [mm], [mrad]
     return {"success": float(success.mean()), "within_limits": float(inside.mean()),
-            "position_mm": [float(np.median(position)), float(np.percentile(position, 95))],
+            "position_mm": [float(np.median(position)), percentile(position, 95)],
             "orientation_mrad": [float(np.median(orientation)),
-                                 float(np.percentile(orientation, 95))],
+                                 percentile(orientation, 95)],
             "time_ms": [float(np.median(times) * 1e3), float(np.percentile(times, 95) * 1e3)]}
 
 
@@ -226,14 +278,17 @@ def main() -> None:
     bullet = PyBulletIK(targets, args.seed + 1)
     solvers: dict[str, Solver] = {
         "pandalab kinematics.ik": pandalab_solver(targets),
+        "pandalab kinematics.ik, q0 = middle": pandalab_solver(
+            targets, np.array(kinematics.Q_MIDDLE)),
         "pybullet, limits + null space": bullet.limits_null_space,
         "pybullet, iterated + restarts": bullet.iterated_restarts,
     }
-    rtb = rtb_solver(targets)
-    if isinstance(rtb, str):
-        print(f"skipping the Robotics Toolbox: {rtb}")
-    else:
-        solvers["rtb Panda.ik_LM (C++)"] = rtb
+    for peer, found in (("the Robotics Toolbox", rtb_solvers(targets)),
+                        ("frankik", frankik_solvers(targets))):
+        if isinstance(found, str):
+            print(f"skipping {peer}: {found}")
+        else:
+            solvers |= found
     try:
         results = run(solvers, args.n, targets)
     finally:
@@ -245,7 +300,10 @@ def main() -> None:
     if args.record:
         record("bench_ik", {"results": results}, options=vars(args), peers={
             "pybullet calculateInverseKinematics": "two set-ups (see the script)",
-            "Robotics Toolbox Panda.ik_LM": "C++ Levenberg-Marquardt, when installed"})
+            "Robotics Toolbox Panda.ik_LM": "C++ Levenberg-Marquardt, three tolerances, "
+                                            "when installed",
+            "frankik FrankaKinematics.inverse": "C++ analytical (He and Liu), q7 sampled, "
+                                                "two samplings, when installed"})
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ parts:
         sections:
           - file: appendix/api/robot
           - file: appendix/api/rigid-body
+          - file: appendix/api/analytic-ik
           - file: appendix/api/kinematics
           - file: appendix/api/landmark
           - file: appendix/api/dynamics

@@ -32,9 +32,12 @@ of :func:`fk`, :func:`jacobian` and :func:`jacobian_dot`) and ``"camera"``
 
 Inverse kinematics
 ------------------
-:func:`ik` solves for a full pose (position and orientation) by damped least
-squares within the joint limits, with a posture term in the null space and random
-restarts; :func:`check_pose` validates a homogeneous transform.
+:func:`ik` solves for a full pose (position and orientation) within the joint
+limits: by damped least squares from a first guess, with a posture term in the null
+space and random restarts, and, for the frames fixed to link 7, in closed form with
+joint 7 as the free parameter (:mod:`pandalab.analytic_ik`, from the lengths of
+``MDH_TABLE``); :func:`ik_branches` lists the closed form's solutions for one value
+of joint 7; :func:`check_pose` validates a homogeneous transform.
 
 Units: metres and radians throughout.
 """
@@ -46,13 +49,15 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from pandalab import rigid_body, robot
+from pandalab import analytic_ik, rigid_body, robot
 from pandalab._checks import (
     Bounds,
     as_bounded_vector,
     as_count,
+    as_float_in,
     as_positive,
     as_rng,
+    as_seed,
     as_vector,
 )
 from pandalab._linalg import spd_solve
@@ -492,6 +497,19 @@ _STALL_WINDOW, _STALL_RATIO, _STALL_ENERGY = 8, 0.5, 1e-6
 _RESTART_LOW = _LIMITS.q_min + 0.25 * (_LIMITS.q_max - _LIMITS.q_min)
 _RESTART_HIGH = _LIMITS.q_max - 0.25 * (_LIMITS.q_max - _LIMITS.q_min)
 
+# The closed form (analytic_ik) solves for the pose of link 7: the frames fixed to it,
+# each with (7T_frame)^-1 from the table's fixed rows, so that 0T_7 = 0T_frame (7T_frame)^-1.
+_ARM = analytic_ik.ArmGeometry.from_mdh(MDH_TABLE)
+_T_7 = {"link7": np.eye(4)}
+for _frame, (_a, _d, _alpha, _theta) in zip(("flange", "hand", "grasp"), MDH_TABLE[7:],
+                                            strict=True):
+    _T_7[_frame] = _T_7[LINK_FRAMES[LINK_FRAMES.index(_frame) - 1]] @ mdh_transform(
+        _a, _alpha, _d, _theta)
+_T_7["camera"] = _T_7["hand"] @ robot.T_HAND_CAMERA
+_FROM_LINK7 = {frame: np.linalg.inv(T) for frame, T in _T_7.items()}
+LINK7_FRAMES = tuple(_FROM_LINK7)
+"""Frames fixed to link 7, which :func:`ik` and :func:`ik_branches` solve in closed form."""
+
 
 def check_pose(T, name: str = "T") -> np.ndarray:
     """Return ``T`` as a float (4, 4) rigid transform or raise ValueError saying why.
@@ -506,6 +524,9 @@ def check_pose(T, name: str = "T") -> np.ndarray:
     ...
     ValueError: T_target[:3, :3] has determinant -1.000000, expected +1 (a reflection)
     """
+    if (type(T) is np.ndarray and T.shape == (4, 4) and T.dtype == np.float64
+            and _is_rigid(T.tolist())):
+        return T
     T = _as_pose(T, name)
     if not np.isfinite(T).all():
         i, j = np.argwhere(~np.isfinite(T))[0]
@@ -514,6 +535,25 @@ def check_pose(T, name: str = "T") -> np.ndarray:
         raise ValueError(f"{name} must have the last row [0, 0, 0, 1], got {T[3]}")
     _check_rotation(T[:3, :3], f"{name}[:3, :3]")
     return T
+
+
+def _is_rigid(rows: list[list[float]]) -> bool:
+    """Fast path of :func:`check_pose`, in scalar arithmetic: True only if the slow path
+    would accept the pose (its tolerance is 0.9 of the slow path's, which decides the rest)."""
+    (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z), (a, b, c, d) = rows
+    tol = 0.9 * _POSE_TOL
+    # The sum is finite only if every entry is (a huge one may overflow: the slow path).
+    if not (math.isfinite(r00 + r01 + r02 + x + r10 + r11 + r12 + y + r20 + r21 + r22 + z
+                          + a + b + c + d)
+            and abs(a) <= tol and abs(b) <= tol and abs(c) <= tol and abs(d - 1.0) <= tol):
+        return False
+    # R^T R - I, column by column, and det R.
+    gram = (r00 * r00 + r10 * r10 + r20 * r20 - 1.0, r01 * r01 + r11 * r11 + r21 * r21 - 1.0,
+            r02 * r02 + r12 * r12 + r22 * r22 - 1.0, r00 * r01 + r10 * r11 + r20 * r21,
+            r00 * r02 + r10 * r12 + r20 * r22, r01 * r02 + r11 * r12 + r21 * r22)
+    det = (r00 * (r11 * r22 - r12 * r21) - r01 * (r10 * r22 - r12 * r20)
+           + r02 * (r10 * r21 - r11 * r20))
+    return max(map(abs, gram)) <= tol and abs(det - 1.0) <= tol
 
 
 def _check_rotation(R: np.ndarray, name: str) -> None:
@@ -535,6 +575,17 @@ def _energy(e: np.ndarray) -> float:
 
 def _converged(e: np.ndarray, tol_position: float, tol_orientation: float) -> bool:
     return bool(e[:3] @ e[:3] <= tol_position**2 and e[3:] @ e[3:] <= tol_orientation**2)
+
+
+def _within(T: np.ndarray, T_target: np.ndarray, tol_position: float,
+            tol_orientation: float) -> bool:
+    r""":func:`_converged` for two poses, in scalar arithmetic: the position error and the
+    angle of :math:`R_t R^T`, :math:`\theta = 2 \arcsin(\|R_t - R\|_F / \sqrt 8)`."""
+    (r00, r01, r02, x), (r10, r11, r12, y), (r20, r21, r22, z) = (T[:3] - T_target[:3]).tolist()
+    frobenius = math.sqrt(r00 * r00 + r01 * r01 + r02 * r02 + r10 * r10 + r11 * r11
+                          + r12 * r12 + r20 * r20 + r21 * r21 + r22 * r22)
+    return (x * x + y * y + z * z <= tol_position**2
+            and 2.0 * math.asin(min(frobenius / math.sqrt(8.0), 1.0)) <= tol_orientation)
 
 
 def _lm_step(J: np.ndarray, e: np.ndarray, lam: float,
@@ -619,7 +670,20 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
        posture=None, posture_gain: float = 0.3) -> np.ndarray:
     r"""Inverse kinematics: joint angles that put ``frame`` at the pose ``T_target``.
 
-    Levenberg-Marquardt (damped least squares) on the full pose error
+    *Order.* Given ``q0``, a descent (below) starts from it, which stays on the branch
+    of ``q0``.  Without ``q0``, or when that descent fails, a frame fixed to link 7
+    (:data:`LINK7_FRAMES`) is solved in closed form; then descents start from random
+    configurations.
+
+    *Closed form.* The pose of link 7 is solved with joint 7 as the free parameter
+    (:func:`pandalab.analytic_ik.nearest`): of the solutions within the limits at
+    :math:`q_7` sampled over its range, the one nearest ``q0`` (or ``posture``) picks
+    the branch (elbow, arm plane and shoulder, :func:`ik_branches`), and along that
+    branch the sampled solution nearest ``posture`` (nearest ``q0`` when
+    ``posture_gain`` is 0) is taken.  It is checked with the forward kinematics; one
+    that misses the tolerances (near a singularity) is polished by a descent.
+
+    *Descent.* Levenberg-Marquardt (damped least squares) on the full pose error
     :math:`e(q) = \mathrm{pose\_error}(T(q), T_\text{target})` (world frame, position
     [m] and rotation vector [rad], weighted alike), with a posture term in the null
     space of the Jacobian :math:`J` and every iterate clamped into the joint limits:
@@ -657,14 +721,16 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
     T_target : array_like, shape (4, 4)
         Desired pose of ``frame`` in the world frame (rotation, position [m]).
     q0 : array_like, shape (7,), optional
-        First guess [rad], within the limits; default ``posture``.
+        First guess [rad], within the limits: the first descent starts from it, and it
+        picks the closed form's branch.  Default none: the closed form first, its branch
+        picked by ``posture``, and the first descent from ``posture``.
     frame : str
         One of ``FRAMES`` (default ``"grasp"``).
     rng : numpy.random.Generator or int, optional
-        Source of the restart configurations.  The default is the fixed seed 0, so
-        that ``ik`` is a deterministic function of its arguments.
+        Source of the descents' restart configurations.  The default is the fixed seed
+        0, so that ``ik`` is a deterministic function of its arguments.
     max_restarts : int
-        Random restarts after the descent from ``q0``, in [0, 10000].
+        Random restarts after the first descent, in [0, 10000].
     max_iterations : int
         Iterations per descent, in [1, 100000].
     tol_position, tol_orientation : float
@@ -674,8 +740,9 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
         Preferred configuration :math:`q_p` [rad]; default ``Q_MIDDLE``, the middle of
         the joint ranges (the classic choice: it keeps the joints away from their limits).
     posture_gain : float
-        :math:`k_p \in [0, 1]`, fraction of the way to ``posture`` asked per iteration;
-        0 disables the posture term.
+        :math:`k_p \in [0, 1]`, fraction of the way to ``posture`` asked per descent
+        iteration; 0 disables the posture term, and the closed form then stays nearest
+        ``q0``.
 
     Returns
     -------
@@ -692,32 +759,59 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
 
     Notes
     -----
-    A random reachable pose takes a median of 13 iterations; an unreachable one
-    costs all 51 descents (``benchmarks/bench_ik.py`` times both).
+    Without ``q0``, a pose of a link-7 frame that the closed form solves at a sampled
+    :math:`q_7` needs no descent, and ``rng``, ``max_restarts`` and ``max_iterations``
+    play no part; an unreachable pose costs all 51 descents
+    (``benchmarks/bench_ik.py`` times both).
 
     Examples
     --------
     >>> from pandalab.robot import Q_READY
     >>> T = fk(Q_READY)
     >>> T[:3, 3] += [0.1, 0.2, -0.1]                  # 10 cm forward, 20 cm left, 10 cm down
-    >>> q = ik(T, Q_READY)
+    >>> q = ik(T, Q_READY)                            # a descent from the ready pose
     >>> bool(np.linalg.norm(fk(q)[:3, 3] - T[:3, 3]) < 1e-5)
+    True
+    >>> q = ik(T)                                     # the closed form: exact to rounding
+    >>> bool(np.abs(fk(q) - T).max() < 1e-12)
     True
     """
     T_target = check_pose(T_target, "T_target")
     index = _frame_id(frame)
     posture = Q_MIDDLE if posture is None else _check_q(posture, "posture")
+    q_first = posture if q0 is None else _check_q(q0, "q0")
     # Clamped: the limits accept rounding of 1e-9 rad, the iterates none.
-    q = np.clip(posture if q0 is None else _check_q(q0, "q0"), _LIMITS.q_min, _LIMITS.q_max)
+    q = np.clip(q_first, _LIMITS.q_min, _LIMITS.q_max)
     tols = (as_positive(tol_position, "tol_position"),
             as_positive(tol_orientation, "tol_orientation"))
     posture_gain = as_positive(posture_gain, "posture_gain", upper=1.0, allow_zero=True)
     max_restarts = as_count(max_restarts, "max_restarts", minimum=0, maximum=10_000)
     max_iterations = as_count(max_iterations, "max_iterations", minimum=1, maximum=100_000)
-    rng = as_rng(rng, default=0)
+    if not (rng is None or isinstance(rng, np.random.Generator)):
+        as_seed(rng, "rng")            # checked now; the generator is made for restarts only
 
     best_q, best_e = q, None
-    for attempt in range(max_restarts + 1):
+    if q0 is not None:             # the descent from q0 first: it stays on q0's branch
+        best_q, best_e, converged = _lm_descent(T_target, q, index, posture, posture_gain,
+                                                tols, max_iterations)
+        if converged:
+            return best_q
+    to_link7 = _FROM_LINK7.get(frame)
+    if to_link7 is not None:
+        q_closed = analytic_ik.nearest(_ARM, T_target @ to_link7, q_first,
+                                       posture if posture_gain > 0.0 else q_first)
+        if q_closed is not None:
+            if _within(_placement(q_closed, index), T_target, *tols):
+                return q_closed
+            q_closed, e, converged = _lm_descent(T_target, q_closed, index, posture, 0.0,
+                                                 tols, max_iterations)
+            if converged:
+                return q_closed
+            if best_e is None or e @ e < best_e @ best_e:
+                best_q, best_e = q_closed, e
+
+    rng = as_rng(rng, default=0)
+    for attempt in range(0 if q0 is None else 1, max_restarts + 1):
         if attempt > 0:
             q = (rng.uniform(_RESTART_LOW, _RESTART_HIGH) if attempt % 2
                  else rng.uniform(_LIMITS.q_min, _LIMITS.q_max))
@@ -734,3 +828,55 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
                   float(np.linalg.norm(best_e)))
 
 
+def ik_branches(T_target, q7, frame: str = "grasp") -> np.ndarray:
+    r"""The closed form's solutions that put ``frame`` at ``T_target`` with joint 7 at ``q7``.
+
+    Up to eight, from two elbows, two arm planes and two shoulders
+    (:mod:`pandalab.analytic_ik`), whether or not they are within the joint limits.
+
+    Parameters
+    ----------
+    T_target : array_like, shape (4, 4)
+        Pose of ``frame`` in the world frame (rotation, position [m]).
+    q7 : float
+        Joint 7 [rad], within its limits.
+    frame : str
+        One of :data:`LINK7_FRAMES` (default ``"grasp"``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (8, 7)
+        Row ``4 elbow + 2 plane + shoulder`` holds that branch's joint angles [rad],
+        each in ``[q_min, q_min + 2 pi)`` of its joint, so that the row is within the
+        limits when no entry exceeds ``q_max``; a row of NaN where the branch does not
+        exist (the wrist out of the elbow's reach, no arm plane with axis 5
+        perpendicular to axis 6, or the shoulder-wrist line along axis 6).
+
+    Raises
+    ------
+    ValueError
+        ``T_target`` is not a rigid transform, ``q7`` is outside joint 7's limits or
+        ``frame`` is not fixed to link 7.
+
+    Examples
+    --------
+    At the ready pose's q7 all eight branches exist; one is within the limits, the
+    ready pose itself (the usual elbow, arm plane 1, :math:`q_2 < 0`):
+
+    >>> from pandalab.robot import Q_READY, joint_limits
+    >>> Q = ik_branches(fk(Q_READY), Q_READY[6])
+    >>> int(np.isfinite(Q).all(axis=1).sum())
+    8
+    >>> within = (np.nan_to_num(Q, nan=np.inf) <= joint_limits().q_max).all(axis=1)
+    >>> np.flatnonzero(within)
+    array([3])
+    >>> bool(np.abs(Q[3] - Q_READY).max() < 1e-12)
+    True
+    """
+    T_target = check_pose(T_target, "T_target")
+    _frame_id(frame)
+    if frame not in _FROM_LINK7:
+        raise ValueError(f"frame {frame!r} is not fixed to link 7: the closed form takes "
+                         f"one of {', '.join(LINK7_FRAMES)}")
+    q7 = as_float_in(q7, "q7", float(_LIMITS.q_min[6]), float(_LIMITS.q_max[6]), "rad")
+    return analytic_ik.branches(_ARM, T_target @ _FROM_LINK7[frame], q7)

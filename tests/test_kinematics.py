@@ -254,6 +254,20 @@ def test_rotation_vector_at_exactly_pi_is_either_sign(rng):
         assert min(np.linalg.norm(r - np.pi * u), np.linalg.norm(r + np.pi * u)) < 1e-7
 
 
+@pytest.mark.parametrize("theta", [1e-7, 1e-4, 0.5, 3.0])
+def test_the_scalar_pose_check_measures_the_distance_and_the_angle(rng, theta):
+    """ik's check of the closed form: |p_t - p| and 2 asin(|R_t - R|_F / sqrt 8), the
+    angle of R_t R^T (its rotation vector's norm), against the tolerances."""
+    T = kinematics.fk(random_configurations(rng, 1)[0])
+    d = rng.normal(size=3) * 1e-3
+    T_t = homogeneous(axis_angle(rng.normal(size=3), theta) @ T[:3, :3], T[:3, 3] + d)
+    distance = np.linalg.norm(d)
+    assert np.linalg.norm(kinematics.pose_error(T, T_t)[3:]) == pytest.approx(theta, rel=1e-6)
+    assert kinematics._within(T, T_t, distance * (1 + 1e-6), theta * (1 + 1e-6))
+    assert not kinematics._within(T, T_t, distance * (1 - 1e-6), theta * (1 + 1e-6))
+    assert not kinematics._within(T, T_t, distance * (1 + 1e-6), theta * (1 - 1e-6))
+
+
 def test_quaternion_matches_pybullet(rng):
     for quat in rng.normal(size=(20, 4)):
         quat /= np.linalg.norm(quat)
@@ -359,24 +373,62 @@ def test_ik_from_a_nearby_guess_stays_on_its_branch(rng):
         assert np.abs(q - q_true).max() < 0.1
 
 
-def a_pose_that_needs_restarts(rng):
-    """A reachable pose on which the first descent (from the posture) fails."""
+def a_pose_that_needs_restarts(rng, frame):
+    """A reachable pose of ``frame`` on which the first descent (from the posture) fails."""
     for q_true in random_configurations(rng, 200, margin=0.0):
-        T = kinematics.fk(q_true)
+        T = kinematics.fk(q_true, frame)
         try:
-            kinematics.ik(T, max_restarts=0)
+            kinematics.ik(T, frame=frame, max_restarts=0)
         except IKError:
             return T
     raise AssertionError("every first descent converged")
 
 
 def test_ik_restarts_are_deterministic_with_a_seed(rng):
-    T = a_pose_that_needs_restarts(rng)
-    q_int = kinematics.ik(T, rng=7)
-    np.testing.assert_array_equal(kinematics.ik(T, rng=7), q_int)
-    np.testing.assert_array_equal(kinematics.ik(T, rng=np.random.default_rng(7)), q_int)
-    np.testing.assert_array_equal(kinematics.ik(T), kinematics.ik(T))  # default seed 0
-    assert max(pose_errors(q_int, T)) <= 1e-4
+    # link6 is not fixed to link 7: no closed form, so restarts do the work.
+    T = a_pose_that_needs_restarts(rng, "link6")
+    q_int = kinematics.ik(T, frame="link6", rng=7)
+    np.testing.assert_array_equal(kinematics.ik(T, frame="link6", rng=7), q_int)
+    np.testing.assert_array_equal(
+        kinematics.ik(T, frame="link6", rng=np.random.default_rng(7)), q_int)
+    np.testing.assert_array_equal(kinematics.ik(T, frame="link6"),
+                                  kinematics.ik(T, frame="link6"))  # default seed 0
+    assert max(pose_errors(q_int, T, "link6")) <= 1e-4
+
+
+def test_ik_checks_the_seed_before_it_needs_it():
+    with pytest.raises(ValueError, match=r"rng must be a non-negative integer, got -1"):
+        kinematics.ik(kinematics.fk(robot.Q_READY), rng=-1)
+
+
+@pytest.mark.parametrize("frame", kinematics.LINK7_FRAMES)
+def test_ik_without_a_guess_is_exact_in_closed_form(rng, frame):
+    """Frames on link 7 are solved in closed form: to rounding, not to the tolerances."""
+    exact = 0
+    for q_true in random_configurations(rng, 40, margin=0.0):
+        T = kinematics.fk(q_true, frame)
+        q = kinematics.ik(T, frame=frame)
+        position, orientation = pose_errors(q, T, frame)
+        assert position <= 1e-5 and orientation <= 1e-4 and within_limits(q)
+        exact += position < 1e-12 and orientation < 1e-12
+    assert exact >= 38        # the rest: a stretch of q7 narrower than the sampling
+
+
+def test_ik_without_a_guess_is_near_the_posture(rng):
+    """The closed form picks the sampled solution nearest the posture: mostly nearer
+    than the configuration the pose came from, and nearer to a posture asked for."""
+    lim = robot.joint_limits()
+    posture = rng.uniform(lim.q_min, lim.q_max)
+    nearer_middle = nearer_posture = 0
+    for q_true in random_configurations(rng, 100, margin=0.0):
+        T = kinematics.fk(q_true)
+        q_middle, q_posture = kinematics.ik(T), kinematics.ik(T, posture=posture)
+        middle = kinematics.Q_MIDDLE
+        nearer_middle += np.linalg.norm(q_middle - middle) <= np.linalg.norm(q_true - middle)
+        nearer_posture += (np.linalg.norm(q_posture - posture)
+                           <= np.linalg.norm(q_middle - posture))
+    assert nearer_middle >= 80
+    assert nearer_posture >= 95
 
 
 def test_ik_raises_with_the_residual_for_an_unreachable_pose():
@@ -429,6 +481,51 @@ def test_ik_accepts_rounding_in_the_rotation():
     T = kinematics.fk(q_true)
     T[:3, :3] *= 1 + 2e-7               # R^T R - I = 4e-7 < 1e-6
     assert max(pose_errors(kinematics.ik(T), kinematics.fk(q_true))) < 1e-4
+
+
+def test_ik_branches_contain_the_configuration(rng):
+    for frame in kinematics.LINK7_FRAMES:
+        for q_true in random_configurations(rng, 20, margin=0.0):
+            T = kinematics.fk(q_true, frame)
+            Q = kinematics.ik_branches(T, q_true[6], frame)
+            assert np.nanmin(np.abs(Q - q_true).max(axis=1)) < 1e-9
+            within = (np.nan_to_num(Q, nan=np.inf) <= robot.joint_limits().q_max).all(axis=1)
+            for q in Q[within]:        # reported from the lower limits: fk accepts them
+                position, orientation = pose_errors(q, T, frame)
+                assert position < 1e-12 and orientation < 1e-12
+
+
+def test_ik_branches_of_an_unreachable_pose_are_nan():
+    T = kinematics.fk(robot.Q_READY)
+    T[:3, 3] += [2.0, 0.0, 0.0]
+    assert np.isnan(kinematics.ik_branches(T, 0.0)).all()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(q7=3.0), r"q7 = 3\.0 rad is outside \[-2\.8973, 2\.8973\]"),
+    (dict(q7=np.nan), r"q7 = nan rad is outside"),
+    (dict(frame="link6"), r"frame 'link6' is not fixed to link 7: the closed form takes "
+                          r"one of link7, flange, hand, grasp, camera"),
+    (dict(frame="tcp"), r"unknown frame 'tcp'"),
+    (dict(T_target=np.eye(3)), r"T_target must have shape \(4, 4\), got \(3, 3\)"),
+])
+def test_ik_branches_rejects_bad_arguments(kwargs, match):
+    arguments = dict(T_target=kinematics.fk(robot.Q_READY), q7=0.0) | kwargs
+    with pytest.raises(ValueError, match=match):
+        kinematics.ik_branches(**arguments)
+
+
+@pytest.mark.parametrize("deviation, accepted", [(0.5e-6, True), (0.95e-6, True),
+                                                 (1.05e-6, False)])
+def test_check_pose_tolerance_is_that_of_the_rotation_check(deviation, accepted):
+    """The scalar fast path and the array check agree on either side of 1e-6."""
+    T = kinematics.fk(robot.Q_READY)
+    T[0, :3] *= 1.0 + deviation / 2            # (R^T R - I)[0, 0] ~ deviation
+    if accepted:
+        assert kinematics.check_pose(T) is T
+    else:
+        with pytest.raises(ValueError, match=r"T\[:3, :3\] is not orthonormal"):
+            kinematics.check_pose(T)
 
 
 @pytest.mark.parametrize("kwargs, match", [
