@@ -100,10 +100,9 @@ class PointMassPayload:
         return self._regressor(*_state(_REFERENCE, q, dq, dq_r, ddq_r))
 
     def _regressor(self, q, dq, dq_r, ddq_r) -> np.ndarray:
-        zero = np.zeros(N)
-        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, zero)
-                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, zero)) / 4
-        return pin.rnea(self._unit, self._unit_data, q, zero, ddq_r) + velocity_term
+        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, _ZERO)
+                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, _ZERO))
+        return pin.rnea(self._unit, self._unit_data, q, _ZERO, ddq_r) + 0.25 * velocity_term
 
     def dynamics(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r""":math:`M_1 = J_p^\top J_p` [kg m^2/kg] and :math:`b_1 = J_p^\top(\dot J_p
@@ -112,7 +111,7 @@ class PointMassPayload:
 
     def _dynamics(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
         return (pin.crba(self._unit, self._unit_data, q),
-                pin.rnea(self._unit, self._unit_data, q, dq, np.zeros(N)))
+                pin.rnea(self._unit, self._unit_data, q, dq, _ZERO))
 
     def _inverse_dynamics_derivatives(self, q, dq, ddq
                                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -275,10 +274,9 @@ class PandaModel:
         return self._reference_torque(*self._checked_reference(q, dq, dq_r, ddq_r))
 
     def _reference_torque(self, q, dq, dq_r, ddq_r) -> np.ndarray:
-        zero = np.zeros(N)
-        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, zero)
-                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, zero)) / 4
-        return pin.rnea(self._arm, self._arm_data, q, zero, ddq_r) + velocity_term
+        velocity_term = (pin.rnea(self._free, self._free_data, q, dq + dq_r, _ZERO)
+                         - pin.rnea(self._free, self._free_data, q, dq - dq_r, _ZERO))
+        return pin.rnea(self._arm, self._arm_data, q, _ZERO, ddq_r) + 0.25 * velocity_term
 
     def payload_regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
                           ddq_r: np.ndarray) -> np.ndarray:

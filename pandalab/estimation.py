@@ -357,9 +357,10 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
     def _per_joint(self) -> tuple | None:
         """The views and scalars of the per-joint form, or None where it does not hold."""
         c = self._checked
-        if (c is None or self.P is not c[5] or self.Q is not c[2] or self.F is not c[0]
-                or self.B is not c[1] or self.R is not c[3] or self.H is not c[4]):
-            self._checked = (self.F, self.B, self.Q, self.R, self.H, self.P)
+        if (c is None or self.P is not c[5] or self.x is not c[6] or self.Q is not c[2]
+                or self.F is not c[0] or self.B is not c[1] or self.R is not c[3]
+                or self.H is not c[4]):
+            self._checked = (self.F, self.B, self.Q, self.R, self.H, self.P, self.x)
             self._diagonals = self._read_diagonals()
         return self._diagonals
 
@@ -370,6 +371,8 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
         blocks = [Q[0, 0], Q[0, n], Q[n, n]]
         if not (self.H is self._readings_first and self._alpha_sq == 1.0
                 and B.shape == (2 * n, n) and P.flags.c_contiguous and P.dtype == np.float64
+                and self.x.shape == (2 * n, 1) and self.x.flags.c_contiguous
+                and self.x.dtype == np.float64
                 and np.array_equal(F, np.block([[eye, f * eye], [zero, eye]]))
                 and np.array_equal(B, np.vstack([b_q * eye, b_v * eye]))
                 and np.array_equal(Q, np.block([[blocks[0] * eye, blocks[1] * eye],
@@ -380,7 +383,15 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
         flat, step = P.reshape(-1), 2 * n + 1   # (i, j) of P is flat[2 n i + j]
         a, b, b_t, c = (flat[start:start + n * step:step]
                         for start in (0, n, 2 * n * n, 2 * n * n + n))
-        return a, b, b_t, c, np.diag(R).copy(), f, b_q, b_v, *blocks
+        # The same entries as joint j's 2x2 covariance P_j = per_joint[j], and x as
+        # the rows (q, dq): views, so that the products below write into P and x.
+        item = P.itemsize
+        per_joint = np.lib.stride_tricks.as_strided(
+            P, shape=(n, 2, 2), strides=(step * item, 2 * n * n * item, n * item))
+        F_j = np.array([[1.0, f], [0.0, 1.0]])
+        Q_j = np.array([[blocks[0], blocks[1]], [blocks[1], blocks[2]]])
+        return (a, b, b_t, c, np.diag(R).copy(), per_joint, self.x.reshape(2, n),
+                F_j, F_j.T.copy(), np.array([[b_q], [b_v]]), Q_j)
 
     def predict(self, u=None, B=None, F=None, Q=None) -> None:
         """filterpy's predict; per joint when it holds and no matrix is passed in."""
@@ -389,15 +400,9 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
         if diagonals is None:
             super().predict(u, B, F, Q)
             return
-        a, b, b_t, c, _, f, b_q, b_v, Q_qq, Q_qv, Q_vv = diagonals
-        n, u = self.dim_z, np.reshape(u, -1)
-        x_q, x_v = self.x[:n, 0], self.x[n:, 0]
-        x_q += f * x_v + b_q * u                  # x = F x + B u
-        x_v += b_v * u
-        a += (2.0 * f) * b + (f * f) * c + Q_qq   # P = F P F' + Q
-        b += f * c + Q_qv
-        b_t[:] = b
-        c += Q_vv
+        *_, per_joint, rows, F_j, F_j_T, B_j, Q_j = diagonals
+        rows[...] = F_j @ rows + B_j * np.reshape(u, -1)       # x = F x + B u
+        per_joint[...] = F_j @ per_joint @ F_j_T + Q_j         # P = F P F' + Q
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
 
     def correct(self, z: np.ndarray, y: np.ndarray, S: np.ndarray, S_inv: np.ndarray) -> None:
@@ -413,7 +418,8 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
         self.x[n:, 0] += k_v * y
         K = np.zeros((2 * n, n))
         flat = K.reshape(-1)          # (i, i) and (n + i, i) of K
-        flat[:n * n:n + 1], flat[n * n::n + 1] = k_q, k_v
+        flat[:n * n:n + 1] = k_q
+        flat[n * n::n + 1] = k_v
         c -= k_v * b
         shrink = r / s
         a *= shrink
@@ -429,7 +435,15 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
         if diagonals is None:
             return super().innovation(z)
         s = diagonals[0] + diagonals[4]
-        return z - self.x[:self.dim_z, 0], np.diag(s), np.diag(1.0 / s)
+        return z - self.x[:self.dim_z, 0], _diagonal_matrix(s), _diagonal_matrix(1.0 / s)
+
+
+def _diagonal_matrix(d: np.ndarray) -> np.ndarray:
+    """``np.diag(d)`` of a vector, without its dispatch."""
+    n = len(d)
+    D = np.zeros((n, n))
+    D.reshape(-1)[::n + 1] = d
+    return D
 
 
 def _four_diagonals(P: np.ndarray, n: int) -> np.ndarray:
