@@ -474,7 +474,9 @@ class CachedModel:
     times a query). The arm moves at most about 2 mrad in a period, so :math:`\hat M(q)`, the
     Christoffel symbols :math:`\hat\Gamma(q)` and :math:`\hat G(q)` are recomputed
     only when ``q`` is more than ``tolerance`` from where they were last
-    evaluated; in between, the velocity terms are formed from the cached symbols,
+    evaluated (without ``first_order``, :math:`\hat G` at that point follows at the
+    next query at another ``q``, so that no control period evaluates both networks);
+    in between, the velocity terms are formed from the cached symbols,
     :math:`(C(q, \dot q)\,v)_i = \sum_{jk} \Gamma_{ijk}\, v_j \dot q_k`, exact in
     :math:`\dot q`. Offers the methods the controllers and filters use.
 
@@ -511,6 +513,7 @@ class CachedModel:
         self._q: np.ndarray | None = None
         self._derivatives_at: np.ndarray | None = None
         self._asked: list[float] | None = None     # the last q asked for, and its terms
+        self._gravity_owed = False
         self._answer: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         # One pass for both where the model offers it (LearnedModel: one network pass).
         self._mass_and_christoffel = getattr(
@@ -522,10 +525,17 @@ class CachedModel:
             return self._answer
         if self._q is None or max(map(abs, map(operator.sub, asked, self._q_list))
                                   ) > self.tolerance:
+            # One network per period: G-hat at the new point follows in the next
+            # period, unless it is still owed, or the cache is new or extrapolates.
+            gravity_now = self._q is None or self.first_order or self._gravity_owed
             self._M, self._Gamma = self._mass_and_christoffel(q)
-            self._G = self.model.gravity(q)
             self._q, self._q_list = q.copy(), asked
             self.refreshes += 1
+            if gravity_now:
+                self._G = self.model.gravity(q)
+            self._gravity_owed = not gravity_now
+        elif self._gravity_owed:
+            self._G, self._gravity_owed = self.model.gravity(self._q), False
         if self.first_order:
             dM, dGamma, dG = self._derivative_terms()
             step = q - self._q

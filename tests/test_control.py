@@ -314,6 +314,37 @@ def test_cached_model_agrees_with_its_model_and_refreshes_only_when_q_moves(mode
     assert cached.refreshes == 2
 
 
+def test_a_stepwise_cache_evaluates_one_network_per_query(model, rng):
+    """After the first query, a refresh evaluates M-hat and Gamma-hat; G-hat at the
+    same point follows at the next query at another q: never both in one query."""
+    calls = []
+
+    class Counted:
+        def mass_matrix(self, q):
+            calls.append("M")
+            return model.mass_matrix(q)
+
+        def christoffel(self, q):
+            return model.christoffel(q)
+
+        def gravity(self, q):
+            calls.append("G")
+            return model.gravity(q)
+
+    cached = control.CachedModel(Counted(), tolerance=0.005)
+    q = random_configurations(rng, 1)[0]
+    cached.gravity(q)
+    assert calls == ["M", "G"]
+    moved = q + 0.006
+    calls.clear()
+    np.testing.assert_allclose(cached.gravity(moved), model.gravity(q), rtol=1e-12)
+    assert calls == ["M"] and cached.refreshes == 2
+    calls.clear()
+    np.testing.assert_allclose(cached.gravity(moved + 1e-4), model.gravity(moved),
+                               rtol=1e-12)
+    assert calls == ["G"] and cached.refreshes == 2
+
+
 def test_a_first_order_cache_is_continuous_in_q(model, rng):
     """Extrapolated with its derivatives, the cached terms are off by O(tolerance^2)."""
     q = random_configurations(rng, 1)[0]
