@@ -17,6 +17,7 @@ from pandalab.estimation import JointFilter
 
 __all__ = [
     "bias_floor_std",
+    "branch_meeting",
     "camera_projection",
     "configuration_is_free",
     "ellipsoid_quantile",
@@ -352,6 +353,31 @@ def ik_family(answer) -> CheckResult:
              "family holds all three.",
     }
     return choice(answer, "a", options, "why there is a family of solutions")
+
+
+@exercise("why")
+def branch_meeting(answer) -> CheckResult:
+    """Exercise: near the points where two closed-form branches meet, with a vertical
+    tangent in the sweep over q7, a tiny change of q7 swings q1 and the elbow far. Why?"""
+    options = {
+        "a": "For a fixed q7 the two arm planes are where the cone that axis 5 sweeps "
+             "about SW cuts the plane through W perpendicular to axis 6. Towards the "
+             "meeting point the cone comes to touch that plane and the two planes close "
+             "in, their angle shrinking like the square root of the distance in q7: a "
+             "vertical tangent. Along the self-motion the arm passes smoothly from one "
+             "branch to the other while q7 stops and turns back (the null-space "
+             "direction has n_7 = 0 there), so a tiny step in q7 is a large step along "
+             "the family. The Jacobian need not lose rank there.",
+        "b": "The stretched arm is where the two elbow solutions q4 = phi +- beta meet "
+             "(beta = pi), not two arm planes; the points in the sweep are at bent "
+             "elbows, and J keeps its rank there.",
+        "c": "The sampling decides which solutions kinematics.ik sees, not how the "
+             "solutions depend on q7: ik_branches is exact at every q7, and the curves "
+             "turn back in it as well.",
+        "d": "The curves turn back well inside joint 7's range; its limits cut the "
+             "curves off, they do not bend them.",
+    }
+    return choice(answer, "a", options, "why q7 is a poor coordinate there")
 
 
 # ------------------------------------------------------------- RRT and trajectories
