@@ -37,6 +37,9 @@ torque [N m] by the model queries: far beyond any motion of the arm (its limits 
 2.6 rad/s, 20 rad/s^2 and 87 N m), small enough that no product of them overflows."""
 
 
+_RATE_BOUND_SQUARED = RATE_BOUND * RATE_BOUND
+
+
 def as_bounded_vector(x, name: str, n: int, bound: float = RATE_BOUND,
                       unit: str = "") -> np.ndarray:
     """:func:`as_vector` with every ``|x[i]| <= bound``, or ValueError naming the entry."""
@@ -120,10 +123,12 @@ class StateBounds:
     """The fast path of a query that takes a joint vector and rate vectors.
 
     ``StateBounds(joints)(q, *rates)`` is True when ``q`` and every rate are float64
-    arrays of shape (n,), ``q`` within ``joints`` and every rate entry within
-    +-:data:`RATE_BOUND`, all compared as Python floats (numpy's per-call overhead
-    is most of the cost at n = 7). False means "take the slow path": validate each
-    argument on its own, for the error that names it.
+    arrays of shape (n,), ``q`` within ``joints`` (compared as Python floats: numpy's
+    per-call overhead is most of the cost at n = 7) and the squares of all the rates'
+    entries sum to at most :data:`RATE_BOUND` squared, which puts every entry within
+    +-:data:`RATE_BOUND`. False means "take the slow path": validate each argument on
+    its own, exactly, for the error that names it (and accept rates that are within
+    the bound entry by entry but not in their sum of squares).
     """
 
     def __init__(self, joints: Bounds):
@@ -138,15 +143,15 @@ class StateBounds:
         if not (all(map(operator.le, self._low, values))
                 and all(map(operator.le, values, self._high))):
             return False
-        values = []
+        squares = 0.0
         for x in rates:
             if type(x) is not np.ndarray or x.dtype is not _FLOAT64 or x.shape != shape:
                 return False
-            values += x.tolist()
-        # All rates in one list: a finite sum means finite entries (or an overflow,
-        # which the slow path decides); then the largest magnitude is exact.
-        return not values or (math.isfinite(sum(values))
-                              and max(map(abs, values)) <= RATE_BOUND)
+            squares += x.dot(x)
+        # Every rate entry within +-RATE_BOUND if all their squares sum to at most
+        # RATE_BOUND^2 (NaN, inf and overflows fail the comparison); the slow path
+        # decides the rest exactly.
+        return squares <= _RATE_BOUND_SQUARED
 
 
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:
