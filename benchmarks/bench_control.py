@@ -59,6 +59,7 @@ from pandalab.errors import CheckpointError
 from pandalab.estimation import JointFilter
 from pandalab.learning import networks
 from pandalab.sim import PandaSim
+from pandalab.task import hand_down
 
 WALL_CENTRE, WALL_SIZE = (0.5, 0.05, 0.15), (0.3, 0.04, 0.3)     # the planning chapter's [m]
 DAMPING = 30.0                              # kappa of K_D(q) = kappa M-hat(q) [1/s]
@@ -68,14 +69,6 @@ SIGMA_Q = 1e-3                                                   # encoder noise
 GAMMA_NOISY, SIGMA_ACC = 5.0, 2.0       # with noise: slower adaptation averages it [rad/s^2]
 HOLD = 1.0                                                       # held after the motion [s]
 MASSES = (0.5, 1.0, 2.0, 3.0)
-
-
-def hand_down(position) -> np.ndarray:
-    """Grasp pose with the hand's z axis down, its x along the world's x."""
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = position
-    return T
 
 
 def carry_trajectory() -> trajectory.JointTrajectory:
