@@ -8,7 +8,12 @@ Both planners get the SAME ``CollisionChecker.is_free`` (margin 0.01 m), the
 same edge resolution (0.005 rad in joint space; OMPL's
 ``setStateValidityCheckingResolution`` takes it as a fraction of the space's
 maximum extent) and the same step (OMPL's ``range``); OMPL also runs with its
-default range (0.2 x the extent). Each planner solves the query ``--runs``
+default range (0.2 x the extent). Ours runs twice: with edges sampled at that
+resolution (as before the certified edges; OMPL checks its edges so too), and
+with the edges certified by ``CollisionChecker.edge_is_free`` (conservative
+advancement, what ``Skills.plan`` uses), for RRT-Connect and its shortcuts
+alike; "checks" counts every configuration checked (``is_free`` calls, and the
+checks of the certified edges). Each planner solves the query ``--runs``
 times (ours with seeds 0.., OMPL with its global seed set once, then one
 stream), and every returned path is re-checked with a margin-0 checker at a
 joint resolution that keeps every point's motion between checks under 1 mm
@@ -78,22 +83,49 @@ class CountingChecker:
         return self.is_free(q)
 
 
-def run_ours(runs: int, q_start, q_goal, is_free, step: float) -> Runs:
-    out = Runs(f"pandalab rrt_connect (step {step:g})")
+class CountingEdges:
+    """``checker.edge_is_free`` that counts the configurations it checks.
+
+    Every check, ``is_free`` or one step of a certified edge, sets the checker's
+    copy of the arm once (``_set_configuration``): that is what is counted.
+    """
+
+    def __init__(self, checker: CollisionChecker):
+        self.checker, self.calls = checker, 0
+        self._set = checker._set_configuration
+
+    def __enter__(self) -> CountingEdges:
+        def counted(q):
+            self.calls += 1
+            self._set(q)
+        self.checker._set_configuration = counted
+        return self
+
+    def __exit__(self, *exc) -> None:
+        del self.checker._set_configuration   # the class's method again
+
+
+def run_ours(runs: int, q_start, q_goal, checker: CollisionChecker, step: float,
+             certified: bool) -> Runs:
+    edges = "certified edges" if certified else "sampled edges"
+    out = Runs(f"pandalab rrt_connect (step {step:g}, {edges})")
+    edge_free = checker.edge_is_free if certified else None
     for seed in range(runs):
-        counter = CountingChecker(is_free)
-        t0 = time.perf_counter()
-        try:
-            path = planning.rrt_connect(q_start, q_goal, counter, rng=seed, step=step,
-                                        time_budget_s=TIME_BUDGET_S, resolution=RESOLUTION)
-        except planning.PlanningError:
-            out.failures += 1
-            continue
-        out.times.append(time.perf_counter() - t0)
-        out.checks.append(counter.calls)
+        with CountingEdges(checker) as counter:
+            t0 = time.perf_counter()
+            try:
+                path = planning.rrt_connect(q_start, q_goal, checker.is_free, rng=seed, step=step,
+                                            time_budget_s=TIME_BUDGET_S, resolution=RESOLUTION,
+                                            edge_free=edge_free)
+            except planning.PlanningError:
+                out.failures += 1
+                continue
+            out.times.append(time.perf_counter() - t0)
+            out.checks.append(counter.calls)
         out.lengths.append(planning.path_length(path))
         t0 = time.perf_counter()
-        short = planning.shortcut(path, is_free, rng=seed, resolution=RESOLUTION)
+        short = planning.shortcut(path, checker.is_free, rng=seed, resolution=RESOLUTION,
+                                  edge_free=edge_free)
         out.simplify_times.append(time.perf_counter() - t0)
         out.simplified.append(planning.path_length(short))
         out.paths += [path, short]
@@ -164,13 +196,13 @@ def _median(values, scale: float = 1.0) -> str:
 
 
 def print_table(results: list[Runs], runs: int, rechecked: bool) -> None:
-    header = (f"{'planner':34s} {'solved':>7s} {'t med [ms]':>11s} {'checks':>8s} "
+    header = (f"{'planner':50s} {'solved':>7s} {'t med [ms]':>11s} {'checks':>8s} "
               f"{'len [rad]':>10s} {'simplified':>11s} {'simpl. [ms]':>12s} {'unsafe@1mm':>11s}")
     print(header)
     print("-" * len(header))
     for r in results:
         unsafe = f"{r.unsafe}/{len(r.paths)}" if rechecked else "-"
-        print(f"{r.name:34s} {runs - r.failures:>3d}/{runs:<3d} {_median(r.times, 1e3):>11s} "
+        print(f"{r.name:50s} {runs - r.failures:>3d}/{runs:<3d} {_median(r.times, 1e3):>11s} "
               f"{_median(r.checks):>8s} {_median(r.lengths):>10s} {_median(r.simplified):>11s} "
               f"{_median(r.simplify_times, 1e3):>12s} {unsafe:>11s}")
 
@@ -199,7 +231,8 @@ def main() -> None:
         print(f"is_free: {(time.perf_counter() - t0) / n * 1e6:.0f} us per check "
               f"(along the straight start-goal line)")
         print(f"start {np.round(q_start, 3)}\ngoal  {np.round(q_goal, 3)}\n")
-        results = [run_ours(args.runs, q_start, q_goal, checker.is_free, args.step),
+        results = [run_ours(args.runs, q_start, q_goal, checker, args.step, certified=False),
+                   run_ours(args.runs, q_start, q_goal, checker, args.step, certified=True),
                    run_ompl(args.runs, q_start, q_goal, checker.is_free, args.step),
                    run_ompl(args.runs, q_start, q_goal, checker.is_free, None)]
         resolution_1mm = 0.001 / exact.max_point_speed()
@@ -209,15 +242,39 @@ def main() -> None:
     print(f"edge resolution {RESOLUTION} rad; re-check at {resolution_1mm:.2e} rad "
           f"(<= 1 mm of motion of any point), margin 0\n")
     print_table(results, args.runs, not args.no_recheck)
-    ours, peer = results[0], results[1]
-    if ours.times and peer.times:
-        ratio = np.median(ours.times) / np.median(peer.times)
-        print(f"\nmedian time ratio, pandalab / OMPL (same step): {ratio:.2f} (target <= 2)")
-    print("(simplified: pandalab shortcut(), 100 iterations; OMPL simplifySolution())")
+    print()
+    ratios = time_ratios(results)
+    for name, value in ratios.items():
+        print(f"{name}: {value:.2f}")
+    print("(simplified: pandalab shortcut(), 100 iterations; OMPL simplifySolution();\n"
+          " planning = RRT-Connect and simplification)")
     if args.record:
         record("bench_planning", {"planners": [summary(r, args.runs, not args.no_recheck)
-                                               for r in results]},
+                                               for r in results], "ratios": ratios},
                options=vars(args), peers={"OMPL RRTConnect": "same is_free, step and resolution"})
+
+
+def _planning_times(r: Runs) -> list[float]:
+    """RRT-Connect plus simplification of each solved run [s]."""
+    return [a + b for a, b in zip(r.times, r.simplify_times, strict=True)]
+
+
+def time_ratios(results: list[Runs]) -> dict[str, float]:
+    """Ratios of median times within this run: ours sampled, ours certified, OMPL (same step)."""
+    sampled, certified, peer = results[0], results[1], results[2]
+    if not (sampled.times and certified.times and peer.times):
+        return {}
+    med = np.median
+    return {
+        "RRT-Connect time, pandalab sampled / OMPL (same step; target <= 2)":
+            float(med(sampled.times) / med(peer.times)),
+        "RRT-Connect time, pandalab certified / OMPL (same step)":
+            float(med(certified.times) / med(peer.times)),
+        "planning time, pandalab sampled / certified (the speed-up)":
+            float(med(_planning_times(sampled)) / med(_planning_times(certified))),
+        "planning time, pandalab certified / OMPL (same step)":
+            float(med(_planning_times(certified)) / med(_planning_times(peer))),
+    }
 
 
 def summary(r: Runs, runs: int, rechecked: bool) -> dict:

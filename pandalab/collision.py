@@ -10,15 +10,22 @@ A free configuration keeps a clearance ``margin`` between every checked pair of
 bodies; :meth:`CollisionChecker.max_point_speed` bounds how fast any point of the
 robot moves per radian of joint motion, which is what lets a planner check an
 edge at finitely many configurations (:mod:`pandalab.planning`, "How fine the
-edge resolution must be").
+edge resolution must be"). :meth:`CollisionChecker.edge_is_free` goes further:
+from the clearance at each checked configuration and such bounds, pair by pair,
+it certifies the whole straight edge between them (conservative advancement),
+with long steps where the arm is far from everything.
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
+import math
+import operator
 import xml.etree.ElementTree as ET
+from collections import deque
 from collections.abc import Iterable
+from typing import NamedTuple
 
 import numpy as np
 import pybullet as p
@@ -34,6 +41,9 @@ from pandalab.errors import SimulationClosedError
 
 DEFAULT_MARGIN = 0.01
 """Clearance a free configuration keeps between any two checked bodies [m]."""
+DEFAULT_TOLERANCE = 0.001
+"""Clearance an edge certified by :meth:`CollisionChecker.edge_is_free` may lose between
+two of its checks [m]: every configuration of the edge keeps ``margin - tolerance``."""
 WORLD_EXTENT = 100.0
 """Largest coordinate of a box centre and largest box edge accepted [m]: Bullet's
 collision queries work in single precision and answer wrongly far beyond it."""
@@ -103,6 +113,7 @@ def _collision_vertices() -> dict[str, np.ndarray]:
     return out
 
 
+@functools.cache
 def _chain_lengths() -> np.ndarray:
     r"""``L[i, k]``: upper bound on :math:`\|o_k - o_i\|` between joint origins [m].
 
@@ -112,7 +123,24 @@ def _chain_lengths() -> np.ndarray:
     step = np.hypot(kinematics.MDH_TABLE[: robot.N_JOINTS, 0],
                     kinematics.MDH_TABLE[: robot.N_JOINTS, 1])
     reach = np.cumsum(step)
-    return np.maximum(reach[None, :] - reach[:, None], 0.0)
+    L = np.maximum(reach[None, :] - reach[:, None], 0.0)
+    L.setflags(write=False)
+    return L
+
+
+def _lever_arms(first: int, last: int, radius: float) -> np.ndarray:
+    r"""``R[i]`` = :math:`L_{i,\text{last}} + r` for joints ``first .. last``, else 0 [m], (7,).
+
+    ``R[i]`` bounds the distance from joint ``i`` (0-based) to the points of a
+    body moved last by joint ``last`` (``radius`` about that joint's origin).
+    Relative to a body moved only by joints ``0 .. first - 1``, its points move
+    by at most :math:`\sum_i R_i |\Delta q_i| \le \|R\|_2 \|\Delta q\|_2` along a
+    straight joint-space segment: the joints that move both bodies rigidly
+    leave their distance as it is.
+    """
+    R = np.zeros(robot.N_JOINTS)
+    R[first: last + 1] = _chain_lengths()[first: last + 1, last] + radius
+    return R
 
 
 def _point_speed_bound(radius: np.ndarray) -> float:
@@ -124,6 +152,24 @@ def _point_speed_bound(radius: np.ndarray) -> float:
     L = _chain_lengths()
     bounds = [np.sqrt(np.sum((L[: k + 1, k] + radius[k]) ** 2)) for k in range(robot.N_JOINTS)]
     return float(max(bounds))
+
+
+class _Scene(NamedTuple):
+    """What a check reads and compares, built once per scene change.
+
+    ``flat`` holds the bodies' AABBs ``(lo, hi)``, six numbers each: the moving
+    bodies' first (rewritten by each check), then the still ones' (read once: the
+    base and the fixed boxes never move). ``flat[lo] - flat[hi]`` is, for each
+    pair, ``(lo_A - hi_B, lo_B - hi_A)``: the pair is apart by more than ``t``
+    along an axis when one entry exceeds ``t``.
+    """
+
+    moving: list[tuple[int, int]]               # (body id, link) read at each check
+    flat: np.ndarray                            # (6 n,) AABB buffer [m]
+    pairs: list[tuple[int, int, int, int]]      # (body A, link A, body B, link B)
+    lo: np.ndarray                              # (P, 6) indices into flat
+    hi: np.ndarray                              # (P, 6) indices into flat
+    arms: np.ndarray                            # (P, 7) lever arms, see _lever_arms [m]
 
 
 def _pose_matrix(position, quaternion) -> np.ndarray:
@@ -162,7 +208,9 @@ class CollisionChecker(OwnsClient):
     Each check resets the joints, culls pairs whose axis-aligned bounding boxes
     (grown by the margin) are apart, and asks ``getClosestPoints`` with the
     margin as distance threshold for the remaining pairs, world pairs first,
-    stopping at the first contact: a few tens of microseconds per check.
+    stopping at the first contact: a few tens of microseconds per check. The
+    AABBs of the base and the fixed boxes, which never move, are read once per
+    scene change.
     Unlike PyBullet's contact manifolds, closest-point queries keep no state,
     so ``is_free(q)`` depends on ``q`` alone.
 
@@ -200,6 +248,7 @@ class CollisionChecker(OwnsClient):
                  fingers: float = robot.FINGER_OPENING_MAX):
         self.margin = as_positive(margin, "margin", 0.1, allow_zero=True)
         self.limits = robot.joint_limits()
+        self._q_min, self._q_max = self.limits.q_min.tolist(), self.limits.q_max.tolist()
         self._client = p.connect(p.DIRECT)
         self.robot = p.loadURDF(str(robot.urdf_path()), [0, 0, 0], useFixedBase=True,
                                 physicsClientId=self._client)
@@ -276,6 +325,7 @@ class CollisionChecker(OwnsClient):
         self._fingers = as_positive(opening, "fingers", robot.FINGER_OPENING_MAX, allow_zero=True)
         for j in sim.FINGER_JOINTS:
             p.resetJointState(self.robot, j, self._fingers, physicsClientId=self.client)
+        self._scene_cache = None      # the fingers' reach changed
 
     def add_box(self, position, size, quaternion=None) -> int:
         """Add a fixed box and return its id.
@@ -348,9 +398,8 @@ class CollisionChecker(OwnsClient):
             raise ValueError(f"box_id = {box_id} is not a box of this checker; "
                              f"boxes: {sorted(self._boxes)}")
 
-    def _scene(self) -> tuple[list[tuple[int, int]], list[tuple[int, int, int, int]],
-                              np.ndarray, np.ndarray]:
-        """Bodies whose AABBs a check reads, pairs to check, and the pairs' AABB indices.
+    def _scene(self) -> _Scene:
+        """The bodies a check reads and the pairs it compares (:class:`_Scene`).
 
         Bodies are (body id, link): the robot links, the held boxes, the fixed
         boxes. Pairs are (body A, link A, body B, link B), world pairs first:
@@ -358,23 +407,68 @@ class CollisionChecker(OwnsClient):
         first one. Built once per scene change.
         """
         if self._scene_cache is None:
+            c = self.client
             held = [(box, -1) for box in self._held]
             fixed = [(box, -1) for box in self._boxes if box not in self._held]
             links = [(self.robot, link) for link in ROBOT_LINKS]
-            bodies = links + held + fixed
             pairs = [(m, f) for m in links[1:] + held for f in fixed]   # not the base
             pairs += [(h, link) for h in held for link in links
                       if link[1] not in _HAND_AND_FINGERS]
             pairs += [((self.robot, a), (self.robot, b)) for a, b in SELF_PAIRS]
-            index = {b: i for i, b in enumerate(bodies)}
+            moving, still = links[1:] + held, links[:1] + fixed
+            index = {b: i for i, b in enumerate(moving + still)}
             ij = np.array([(index[a], index[b]) for a, b in pairs], dtype=int).reshape(-1, 2)
-            # Flat indices into the (n, 6) array [lo, -hi] of the bodies' AABBs such
-            # that their sum is (lo_A - hi_B, lo_B - hi_A) for each pair: a pair is
-            # apart when one entry exceeds the threshold.
-            take_a = 6 * ij[:, :1] + np.arange(6)
-            take_b = 6 * ij[:, 1:] + np.array([3, 4, 5, 0, 1, 2])
-            self._scene_cache = (bodies, [(*a, *b) for a, b in pairs], take_a, take_b)
+            a6, b6 = 6 * ij[:, :1], 6 * ij[:, 1:]
+            xyz = np.arange(3)
+            flat = np.empty(6 * len(index))
+            flat[6 * len(moving):] = [x for body, link in still
+                                      for x in _flatten(p.getAABB(body, link, physicsClientId=c))]
+            self._scene_cache = _Scene(
+                moving, flat, [(*a, *b) for a, b in pairs],
+                lo=np.hstack([a6 + xyz, b6 + xyz]), hi=np.hstack([b6 + 3 + xyz, a6 + 3 + xyz]),
+                arms=self._pair_arms(pairs))
         return self._scene_cache
+
+    def _moved_by(self) -> dict[tuple[int, int], tuple[int, float]]:
+        """For each moving body, (joints that move it, radius about the last one's origin [m]).
+
+        A link or box moved by joints 1..k is rigid in the frame of joint k, so its
+        radius is the same in every configuration: it is read where the arm is.
+        """
+        c = self.client
+        frames_of = list(ARM_LINKS) + list(_HAND_AND_FINGERS)
+        states = p.getLinkStates(self.robot, frames_of, computeForwardKinematics=True,
+                                 physicsClientId=c)
+        T = {link: _pose_matrix(s[4], s[5]) for link, s in zip(frames_of, states, strict=True)}
+        names = {p.getJointInfo(self.robot, link, physicsClientId=c)[12].decode(): link
+                 for link in T}
+        out = {}
+        for name, V in _collision_vertices().items():
+            if name in names:
+                link = names[name]
+                n = _moving_joints(link)
+                world = V @ T[link][:3, :3].T + T[link][:3, 3]
+                out[(self.robot, link)] = (
+                    n, float(np.max(np.linalg.norm(world - T[n - 1][:3, 3], axis=1))))
+        for box, (pos, orn) in self._held.items():
+            T_box = T[sim.HAND_LINK] @ _pose_matrix(pos, orn)
+            corners = _box_corners(self._boxes[box]) @ T_box[:3, :3].T + T_box[:3, 3]
+            out[(box, -1)] = (robot.N_JOINTS, float(np.max(np.linalg.norm(
+                corners - T[robot.N_JOINTS - 1][:3, 3], axis=1))))
+        return out
+
+    def _pair_arms(self, pairs) -> np.ndarray:
+        """Lever arms of each pair (:func:`_lever_arms`), shape (P, 7) [m].
+
+        The body moved by more joints moves relative to the other by the joints
+        between them only, ``R @ |dq|`` at most.
+        """
+        moved = self._moved_by()
+        arms = np.zeros((len(pairs), robot.N_JOINTS))
+        for k, (a, b) in enumerate(pairs):
+            (n_a, _), (n_b, r_b) = sorted((moved.get(a, (0, 0.0)), moved.get(b, (0, 0.0))))
+            arms[k] = _lever_arms(n_a, n_b - 1, r_b)
+        return arms
 
     # -- queries ----------------------------------------------------------------
     def _set_configuration(self, q: np.ndarray) -> None:
@@ -388,15 +482,25 @@ class CollisionChecker(OwnsClient):
                 world_pos, world_orn = p.multiplyTransforms(hand[4], hand[5], pos, orn)
                 p.resetBasePositionAndOrientation(box, world_pos, world_orn, physicsClientId=c)
 
+    def _within_limits(self, q: np.ndarray) -> bool:
+        values = q.tolist()   # seven comparisons each way, as Python floats
+        return (all(map(operator.le, self._q_min, values))
+                and all(map(operator.le, values, self._q_max)))
+
+    def _separations(self, scene: _Scene) -> np.ndarray:
+        """``(lo_A - hi_B, lo_B - hi_A)`` of every pair's AABBs where the arm is now, (P, 6) [m]."""
+        c = self._client
+        flat = scene.flat
+        flat[: 6 * len(scene.moving)] = [x for body, link in scene.moving
+                                         for x in _flatten(p.getAABB(body, link,
+                                                                     physicsClientId=c))]
+        return flat[scene.lo] - flat[scene.hi]
+
     def _candidates(self, threshold: float) -> list[tuple[int, int, int, int]]:
         """Pairs whose AABBs, grown by ``threshold`` [m], overlap (world pairs first)."""
-        bodies, pairs, take_a, take_b = self._scene()
-        c = self._client
-        lo_hi = np.array([p.getAABB(body, link, physicsClientId=c) for body, link in bodies])
-        lo_hi[:, 1] *= -1.0
-        flat = lo_hi.ravel()
-        apart = (flat[take_a] + flat[take_b] > threshold).any(axis=1)
-        return [pairs[k] for k in np.flatnonzero(~apart)]
+        scene = self._scene()
+        near = np.flatnonzero(self._separations(scene).max(axis=1) <= threshold)
+        return [scene.pairs[k] for k in near.tolist()]
 
     def is_free(self, q) -> bool:
         """Whether ``q`` is inside the joint limits and keeps the margin everywhere.
@@ -412,7 +516,7 @@ class CollisionChecker(OwnsClient):
             If ``q`` has the wrong shape or a non-finite entry.
         """
         q = as_vector(q, "q", robot.N_JOINTS)
-        if (q < self.limits.q_min).any() or (q > self.limits.q_max).any():
+        if not self._within_limits(q):
             return False
         c, m = self.client, self.margin   # raises once closed
         self._set_configuration(q)
@@ -420,6 +524,86 @@ class CollisionChecker(OwnsClient):
             if p.getClosestPoints(body_a, body_b, m, link_a, link_b, physicsClientId=c):
                 return False
         return True
+
+    def edge_is_free(self, q_a, q_b, tolerance: float = DEFAULT_TOLERANCE) -> bool:
+        r"""Whether the straight segment from ``q_a`` to ``q_b`` keeps clear, certified.
+
+        Conservative advancement. Along the segment :math:`q(s) = q_a + s u`,
+        :math:`u = (q_b - q_a) / \|q_b - q_a\|_2`, the distance of a checked
+        pair :math:`k` changes by at most :math:`v_k |\Delta s|` with
+
+        .. math:: v_k = \sum_i R_{ki} |u_i| \;\le\; v_\max,
+
+        :math:`R_{ki}` bounding the distance from joint :math:`i` to the points
+        of the pair's body moved by more joints, over the joints between the two
+        bodies only (the others move both rigidly). Where every pair is
+        :math:`d_k \ge` ``margin`` apart, no pair comes closer than ``margin -
+        tolerance`` within
+
+        .. math:: \sigma = \min_k \frac{d_k - (\text{margin} - \text{tolerance})}{v_k}
+
+        either side along the edge. The ends are checked first, then the middle
+        of each stretch not yet certified, breadth first (a collision in the
+        middle is found early, as by :func:`pandalab.planning.edge_is_free`).
+        :math:`d_k` is the pair's distance from ``getClosestPoints``, or a
+        lower bound where that already allows the step: the distance of the
+        pair's AABBs, or its distance at an earlier check of this edge less
+        :math:`v_k` times the way since.
+
+        The guarantee, for Bullet's distances: True means every configuration
+        :math:`q_a + t (q_b - q_a)`, :math:`t \in [0, 1]`, is within the joint
+        limits and keeps every checked pair at least ``margin - tolerance``
+        apart, and both ends are free (:meth:`is_free`). False means some
+        configuration of the segment is not free: an end outside the limits or
+        a checked configuration nearer than ``margin``. (Sampling at a
+        resolution :math:`\delta` guarantees ``margin`` :math:`- v_\max \delta`
+        between its samples.) Each check certifies at least ``tolerance``
+        :math:`/ v_\max` either side or all that was left, so an edge of length
+        :math:`\ell` takes at most :math:`3 + \ell v_\max / \text{tolerance}`
+        checks, far fewer where the clearance is large. The answer depends on
+        the arguments and the scene alone.
+
+        Parameters
+        ----------
+        q_a, q_b : array_like, shape (7,)
+            End configurations [rad].
+        tolerance : float
+            Clearance the edge may lose between checks [m], in (0, 0.1].
+
+        Raises
+        ------
+        ValueError
+            If an end has the wrong shape or a non-finite entry, or
+            ``tolerance`` is out of range.
+
+        Examples
+        --------
+        A box where the hand passes halfway:
+
+        >>> with CollisionChecker() as checker:
+        ...     q_b = robot.Q_READY + 0.3
+        ...     print(checker.edge_is_free(robot.Q_READY, q_b))
+        ...     middle = kinematics.fk(robot.Q_READY + 0.15, "hand")[:3, 3]
+        ...     box = checker.add_box(middle, [0.05, 0.05, 0.05])
+        ...     print(checker.is_free(robot.Q_READY), checker.is_free(q_b),
+        ...           checker.edge_is_free(robot.Q_READY, q_b))
+        True
+        True True False
+        """
+        q_a = as_vector(q_a, "q_a", robot.N_JOINTS)
+        q_b = as_vector(q_b, "q_b", robot.N_JOINTS)
+        tolerance = as_positive(tolerance, "tolerance", 0.1)
+        _ = self.client   # raises once closed
+        if not (self._within_limits(q_a) and self._within_limits(q_b)):
+            return False
+        return _Advancement(self, q_a, q_b, tolerance).covers()
+
+    def _pair_distance(self, pair: tuple[int, int, int, int], threshold: float) -> float:
+        """Distance of one pair [m], or ``threshold`` if they are at least that far apart."""
+        body_a, link_a, body_b, link_b = pair
+        points = p.getClosestPoints(body_a, body_b, threshold, link_a, link_b,
+                                    physicsClientId=self._client)
+        return min((point[8] for point in points), default=threshold)
 
     def distance(self, q, max_distance: float = 0.2) -> float:
         """Smallest signed distance between checked bodies at ``q`` [m].
@@ -458,26 +642,117 @@ class CollisionChecker(OwnsClient):
         ``delta`` [rad] moves no point more than ``max_point_speed() * delta``
         between two checks.
         """
-        c = self.client
-        self._set_configuration(robot.Q_READY)
-        frames = p.getLinkStates(self.robot, list(ARM_LINKS) + list(_HAND_AND_FINGERS),
-                                 computeForwardKinematics=True, physicsClientId=c)
-        T = {link: _pose_matrix(s[4], s[5])
-             for link, s in zip(list(ARM_LINKS) + list(_HAND_AND_FINGERS), frames, strict=True)}
-        names = {p.getJointInfo(self.robot, link, physicsClientId=c)[12].decode(): link
-                 for link in T}
         radius = np.zeros(robot.N_JOINTS)
-        for name, V in _collision_vertices().items():
-            if name in names:
-                link = names[name]
-                k = _moving_joints(link) - 1
-                world = V @ T[link][:3, :3].T + T[link][:3, 3]
-                radius[k] = max(radius[k], np.max(np.linalg.norm(world - T[k][:3, 3], axis=1)))
-        for box, (pos, orn) in self._held.items():
-            T_box = T[sim.HAND_LINK] @ _pose_matrix(pos, orn)
-            corners = _box_corners(self._boxes[box]) @ T_box[:3, :3].T + T_box[:3, 3]
-            radius[-1] = max(radius[-1], np.max(np.linalg.norm(corners - T[6][:3, 3], axis=1)))
+        for n, r in self._moved_by().values():
+            radius[n - 1] = max(radius[n - 1], r)
         return _point_speed_bound(radius)
+
+
+class _Advancement:
+    """Conservative advancement over one edge of a :class:`CollisionChecker`.
+
+    Remembers, for every pair, a lower bound on its distance (``known`` [m]) at
+    an arc length of the edge (``at`` [rad]): ``known - v |s - at|`` still bounds
+    it at arc length ``s``.
+    """
+
+    def __init__(self, checker: CollisionChecker, q_a: np.ndarray, q_b: np.ndarray,
+                 tolerance: float):
+        self.checker, self.q_a, self.q_b = checker, q_a, q_b
+        self.delta = q_b - q_a
+        self.length = math.sqrt(float(self.delta @ self.delta))
+        self.floor = checker.margin - tolerance
+        self.scene = checker._scene()
+        # How fast each pair's distance can change per radian along the edge [m/rad]
+        direction = np.abs(self.delta) / self.length if self.length > 0.0 else self.delta
+        self.speed = np.maximum(self.scene.arms @ direction, _LEAST_SPEED)
+        self.speeds = self.speed.tolist()
+        self.known = np.full(len(self.scene.pairs), -np.inf)
+        self.at = np.zeros(len(self.scene.pairs))
+
+    def covers(self) -> bool:
+        """Whether checks certify all of [0, length]: the ends, then middles breadth first."""
+        length = self.length
+        step_b = self.step(length, length)
+        step_a = None if step_b is None else self.step(0.0, max(length - step_b, 0.0))
+        if step_a is None:
+            return False
+        gaps = deque([(step_a, length - step_b)] if step_a < length - step_b else [])
+        while gaps:
+            lo, hi = gaps.popleft()
+            mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            step = self.step(mid, half)
+            if step is None:
+                return False
+            if step >= half:     # all of [lo, hi] (mid +- half may round off by an ulp)
+                continue
+            if mid - step > lo:
+                gaps.append((lo, mid - step))
+            if mid + step < hi:
+                gaps.append((mid + step, hi))
+        return True
+
+    def step(self, s: float, reach: float) -> float | None:
+        """The step [rad] certified either side of arc length ``s``, at most ``reach``.
+
+        None if the configuration at ``s`` is not free. Pairs whose bound is below
+        the margin are queried exactly (one nearer than the margin ends the
+        edge); then those whose bound limits the step, tightest first, until the
+        next bound allows the step found.
+        """
+        checker, scene, floor, margin = self.checker, self.scene, self.floor, self.checker.margin
+        if s == 0.0:
+            q = self.q_a
+        elif s == self.length:
+            q = self.q_b
+        else:
+            q = self.q_a + (s / self.length) * self.delta
+        checker._set_configuration(q)
+        sep = checker._separations(scene)
+        sep = np.maximum(sep[:, :3], sep[:, 3:])
+        np.maximum(sep, 0.0, out=sep)
+        bound = np.sqrt(np.einsum("ij,ij->i", sep, sep))   # the AABBs' distance
+        np.maximum(bound, self.known - self.speed * np.abs(s - self.at), out=bound)
+        best, speed, ahead = reach, self.speeds, self.length
+        near = np.flatnonzero(bound < margin).tolist()
+        # Each exact query looks as far as the whole edge needs: what it finds
+        # bounds the pair at the later checks too, for the same cost.
+        for k in near:
+            threshold = max(margin, floor + speed[k] * ahead)
+            d = self._distance(k, s, threshold)
+            if d < margin:
+                return None
+            if d < threshold:    # else the pair allows the step
+                best = min(best, (d - floor) / speed[k])
+        steps = (bound - floor) / self.speed
+        steps[near] = np.inf
+        tight = np.flatnonzero(steps < best)
+        for k in tight[np.argsort(steps[tight])].tolist():
+            if steps[k] >= best:
+                break
+            threshold = floor + speed[k] * ahead
+            d = self._distance(k, s, threshold)
+            if d < margin:       # only if Bullet's distance disagrees with its AABBs
+                return None
+            if d < threshold:
+                best = min(best, (d - floor) / speed[k])
+        return best
+
+    def _distance(self, k: int, s: float, threshold: float) -> float:
+        """Pair ``k``'s distance where the arm is (``threshold`` if not nearer), remembered."""
+        d = self.checker._pair_distance(self.scene.pairs[k], threshold)
+        self.known[k], self.at[k] = d, s
+        return d
+
+
+_LEAST_SPEED = 1e-6
+"""Speed bound [m/rad] given to pairs that no joint moves relative to each other."""
+
+
+def _flatten(aabb) -> tuple[float, ...]:
+    """``((x, y, z), (x, y, z))`` of ``getAABB`` as six numbers."""
+    lo, hi = aabb
+    return lo + hi
 
 
 def _world_point(x, name: str) -> np.ndarray:

@@ -5,7 +5,9 @@ makes them usable with any checker; :class:`pandalab.collision.CollisionChecker`
 is the Panda's (``planning.CollisionChecker`` is its old name here).
 
 * :func:`edge_is_free` checks a straight joint-space segment at a stated
-  resolution, midpoints first.
+  resolution, midpoints first. Every planner takes an ``edge_free`` instead,
+  e.g. :meth:`CollisionChecker.edge_is_free`, which certifies the whole
+  segment from the clearances it measures (see below).
 * :func:`rrt` grows one tree from the start with a goal bias;
   :func:`rrt_connect` (Kuffner and LaValle, ICRA 2000) grows one tree from each
   end and greedily connects them.
@@ -33,6 +35,15 @@ every pair of bodies, the whole segment is collision-free as long as
 other by at most the sum of their motions from the nearer check,
 :math:`2 \cdot v_\max \delta / 2`). The defaults, ``margin = 0.01`` m and
 ``resolution = 0.005`` rad, give :math:`v_\max \delta \approx 9.8` mm.
+
+The same bound read the other way round needs no resolution: where a check
+measures a clearance :math:`d`, no point can close the gap to
+:math:`\text{margin} - \text{tolerance}` within :math:`(d - \text{margin} +
+\text{tolerance}) / v_\max` of it, so the next check can be that far along.
+:meth:`CollisionChecker.edge_is_free` checks edges so (conservative
+advancement, pair by pair), which certifies every configuration of the edge,
+not only the samples, and takes far fewer checks where the arm is clear of
+everything.
 """
 
 from __future__ import annotations
@@ -70,6 +81,10 @@ ends or its resolution are not what the caller meant."""
 
 IsFree = Callable[[np.ndarray], bool]
 """A configuration validity test: ``is_free(q) -> bool`` for ``q`` of shape (7,)."""
+EdgeFree = Callable[[np.ndarray, np.ndarray], bool]
+"""An edge validity test: ``edge_free(q_a, q_b) -> bool``, whether the straight segment
+between two configurations of shape (7,) is free, both ends included, e.g.
+:meth:`CollisionChecker.edge_is_free`."""
 
 
 @functools.lru_cache(maxsize=256)
@@ -113,6 +128,17 @@ def _segment_free(q_a: np.ndarray, q_b: np.ndarray, is_free: IsFree, resolution:
         if not is_free(q):
             return False
     return True
+
+
+def _edge_test(is_free: IsFree, resolution: float, edge_free: EdgeFree | None,
+               include_start: bool) -> EdgeFree:
+    """``edge_free`` if given, else sampling at ``resolution`` (the start checked or not)."""
+    if edge_free is None:
+        return functools.partial(_segment_free, is_free=is_free, resolution=resolution,
+                                 include_start=include_start)
+    if not callable(edge_free):
+        raise TypeError(f"edge_free must be callable, got {type(edge_free).__name__}")
+    return edge_free
 
 
 def edge_is_free(q_a, q_b, is_free: IsFree, resolution: float = DEFAULT_RESOLUTION) -> bool:
@@ -232,18 +258,17 @@ def _steer(q_from: np.ndarray, q_to: np.ndarray, distance: float, step: float) -
     return q_from + (step / distance) * (q_to - q_from)
 
 
-def _extend(tree: _Tree, q_target: np.ndarray, is_free: IsFree, step: float,
-            resolution: float) -> int | None:
+def _extend(tree: _Tree, q_target: np.ndarray, edge_free: EdgeFree, step: float) -> int | None:
     """EXTEND: one step from the nearest node towards ``q_target``; the new node or None."""
     i, distance = tree.nearest(q_target)
     q_new = _steer(tree.nodes[i], q_target, distance, step)
-    if not _segment_free(tree.nodes[i], q_new, is_free, resolution, include_start=False):
+    if not edge_free(tree.nodes[i], q_new):
         return None
     return tree.add(q_new, i)
 
 
-def _connect(tree: _Tree, q_target: np.ndarray, is_free: IsFree, step: float,
-             resolution: float) -> tuple[int, bool]:
+def _connect(tree: _Tree, q_target: np.ndarray, edge_free: EdgeFree,
+             step: float) -> tuple[int, bool]:
     """CONNECT: EXTEND repeatedly towards ``q_target`` until reached or trapped.
 
     After the first step the walk continues from the node just added (it is on
@@ -254,7 +279,7 @@ def _connect(tree: _Tree, q_target: np.ndarray, is_free: IsFree, step: float,
     i, distance = tree.nearest(q_target)
     while True:
         q_new = _steer(tree.nodes[i], q_target, distance, step)
-        if not _segment_free(tree.nodes[i], q_new, is_free, resolution, include_start=False):
+        if not edge_free(tree.nodes[i], q_new):
             return i, False
         i = tree.add(q_new, i)
         if distance <= step:
@@ -278,8 +303,8 @@ def _check_step(step: float, resolution: float) -> tuple[float, float]:
 
 def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None = None, *,
         step: float = 0.5, goal_bias: float = 0.1, max_iterations: int = 20_000,
-        time_budget_s: float = 30.0, resolution: float = DEFAULT_RESOLUTION
-        ) -> list[np.ndarray]:
+        time_budget_s: float = 30.0, resolution: float = DEFAULT_RESOLUTION,
+        edge_free: EdgeFree | None = None) -> list[np.ndarray]:
     r"""Rapidly-exploring random tree from ``q_start`` with a goal bias (LaValle 1998).
 
     Each iteration draws :math:`q_\text{rand}` (the goal with probability
@@ -290,7 +315,7 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
               \frac{\text{step}}{\|q_\text{rand} - q_\text{near}\|}\right)
               (q_\text{rand} - q_\text{near}),
 
-    keeps :math:`q_\text{new}` if the edge is free (:func:`edge_is_free`), and
+    keeps :math:`q_\text{new}` if the edge is free (``edge_free``), and
     stops once a free edge joins :math:`q_\text{new}` to the goal within one step.
 
     Parameters
@@ -311,12 +336,17 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
         Wall-clock time before giving up [s].
     resolution : float
         Edge-checking resolution [rad], see :func:`edge_is_free`.
+    edge_free : callable, optional
+        ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
+        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns
     -------
     list of numpy.ndarray, each shape (7,)
         Configurations from exactly ``q_start`` to exactly ``q_goal``; the
-        straight segments between them are free at ``resolution``.
+        straight segments between them passed ``edge_free`` (by default: free
+        at ``resolution``).
 
     Raises
     ------
@@ -332,6 +362,7 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
     goal_bias = as_positive(goal_bias, "goal_bias", 1.0, allow_zero=True)
     q_start, q_goal = _check_query(q_start, q_goal, is_free)
     rng, budget = as_rng(rng), _Budget(max_iterations, time_budget_s)
+    edge = _edge_test(is_free, resolution, edge_free, include_start=False)
     lim = robot.joint_limits()
     tree = _Tree(q_start)
     closest = float(np.linalg.norm(q_goal - q_start))
@@ -339,13 +370,12 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
     while (reason := budget.exhausted(iteration)) is None:
         iteration += 1
         q_rand = q_goal if rng.random() < goal_bias else rng.uniform(lim.q_min, lim.q_max)
-        i = _extend(tree, q_rand, is_free, step, resolution)
+        i = _extend(tree, q_rand, edge, step)
         if i is None:
             continue
         to_goal = float(np.linalg.norm(q_goal - tree.nodes[i]))
         closest = min(closest, to_goal)
-        if to_goal <= step and _segment_free(tree.nodes[i], q_goal, is_free, resolution,
-                                             include_start=False):
+        if to_goal <= step and edge(tree.nodes[i], q_goal):
             path = tree.path_from_root(i)
             return path if to_goal == 0.0 else [*path, q_goal.copy()]
     raise PlanningError(reason=reason, iterations=iteration, closest=closest)
@@ -353,7 +383,8 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
 
 def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None = None,
                 *, step: float = 0.5, max_iterations: int = 20_000, time_budget_s: float = 30.0,
-                resolution: float = DEFAULT_RESOLUTION) -> list[np.ndarray]:
+                resolution: float = DEFAULT_RESOLUTION, edge_free: EdgeFree | None = None
+                ) -> list[np.ndarray]:
     r"""RRT-Connect (Kuffner and LaValle, ICRA 2000): two trees, extend and connect.
 
     Trees :math:`T_a` and :math:`T_b` grow from the start and the goal. Each
@@ -379,12 +410,17 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
         Wall-clock time before giving up [s].
     resolution : float
         Edge-checking resolution [rad], see :func:`edge_is_free`.
+    edge_free : callable, optional
+        ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
+        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns
     -------
     list of numpy.ndarray, each shape (7,)
         Configurations from exactly ``q_start`` to exactly ``q_goal``; the
-        straight segments between them are free at ``resolution``.
+        straight segments between them passed ``edge_free`` (by default: free
+        at ``resolution``).
 
     Raises
     ------
@@ -411,6 +447,7 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
     step, resolution = _check_step(step, resolution)
     q_start, q_goal = _check_query(q_start, q_goal, is_free)
     rng, budget = as_rng(rng), _Budget(max_iterations, time_budget_s)
+    edge = _edge_test(is_free, resolution, edge_free, include_start=False)
     lim = robot.joint_limits()
     tree_a, tree_b = _Tree(q_start), _Tree(q_goal)
     start_tree = tree_a
@@ -418,9 +455,9 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
     iteration = 0
     while (reason := budget.exhausted(iteration)) is None:
         iteration += 1
-        i_a = _extend(tree_a, rng.uniform(lim.q_min, lim.q_max), is_free, step, resolution)
+        i_a = _extend(tree_a, rng.uniform(lim.q_min, lim.q_max), edge, step)
         if i_a is not None:
-            i_b, reached = _connect(tree_b, tree_a.nodes[i_a], is_free, step, resolution)
+            i_b, reached = _connect(tree_b, tree_a.nodes[i_a], edge, step)
             if reached:
                 if tree_a is start_tree:
                     return _join(tree_a, i_a, tree_b, i_b)
@@ -466,28 +503,32 @@ def _point_at(Q: np.ndarray, s_cum: np.ndarray, s: float) -> tuple[int, np.ndarr
     return k, Q[k] + t * (Q[k + 1] - Q[k])
 
 
-def _drop_redundant(Q: np.ndarray, is_free: IsFree, resolution: float) -> np.ndarray:
+def _drop_redundant(Q: np.ndarray, edge_free: EdgeFree) -> np.ndarray:
     """Greedily drop each waypoint whose neighbours see each other along a free edge."""
     keep = [Q[0]]
     for k in range(1, len(Q) - 1):
-        if not _segment_free(keep[-1], Q[k + 1], is_free, resolution, include_start=False):
+        if not edge_free(keep[-1], Q[k + 1]):
             keep.append(Q[k])
     keep.append(Q[-1])
     return np.array(keep)
 
 
 def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | None = None,
-             iterations: int = 100, resolution: float = DEFAULT_RESOLUTION
-             ) -> list[np.ndarray]:
+             iterations: int = 100, resolution: float = DEFAULT_RESOLUTION, *,
+             edge_free: EdgeFree | None = None) -> list[np.ndarray]:
     r"""Shorten a path by random shortcuts, then drop redundant waypoints.
 
-    Each iteration picks two arc lengths :math:`s_1 < s_2` uniformly along the
-    path, the points :math:`q(s_1)` and :math:`q(s_2)` on it, and replaces the
-    section between them by the straight segment if that is free
-    (:func:`edge_is_free`, both ends included: the points lie between the
-    checked samples of the old edges). A straight segment is never longer than
-    the section it replaces, so the length never grows. A last pass drops
-    every waypoint whose neighbours are joined by a free edge.
+    If the straight segment from the first configuration to the last is free,
+    it is the result (no path is shorter), and ``rng`` advances as the
+    iterations would have advanced it: a generator shared with later work
+    draws the same numbers there. Otherwise each iteration picks two arc
+    lengths :math:`s_1 < s_2` uniformly along the path, the points
+    :math:`q(s_1)` and :math:`q(s_2)` on it, and replaces the section between
+    them by the straight segment if that is free (``edge_free``, both ends
+    included: the points lie between the checked samples of the old edges). A
+    straight segment is never longer than the section it replaces, so the
+    length never grows. A last pass drops every waypoint whose neighbours are
+    joined by a free edge.
 
     Parameters
     ----------
@@ -501,6 +542,10 @@ def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | N
         Shortcuts attempted, >= 0.
     resolution : float
         Edge-checking resolution [rad].
+    edge_free : callable, optional
+        ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
+        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns
     -------
@@ -512,6 +557,11 @@ def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | N
     resolution = as_positive(resolution, "resolution", 1.0)
     _check_count(path_length(Q), resolution)
     rng = as_rng(rng)
+    shortcut_free = _edge_test(is_free, resolution, edge_free, include_start=True)
+    vertex_free = _edge_test(is_free, resolution, edge_free, include_start=False)
+    if len(Q) > 2 and vertex_free(Q[0], Q[-1]):   # no path is shorter
+        rng.random((iterations, 2))                # the draws of the iterations
+        return [Q[0].copy(), Q[-1].copy()]
     for _ in range(iterations):
         s_cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(Q, axis=0), axis=1))])
         s1, s2 = np.sort(rng.uniform(0.0, s_cum[-1], size=2))
@@ -519,7 +569,7 @@ def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | N
         k2, q2 = _point_at(Q, s_cum, s2)
         if k1 == k2:   # both on one straight segment: nothing to gain
             continue
-        if _segment_free(q1, q2, is_free, resolution, include_start=True):
+        if shortcut_free(q1, q2):
             Q = np.vstack([Q[: k1 + 1], q1, q2, Q[k2 + 1:]])
-    Q = _drop_redundant(Q, is_free, resolution)
+    Q = _drop_redundant(Q, vertex_free)
     return [q.copy() for q in Q]

@@ -137,13 +137,18 @@ class Skills:
         raise TaskAbortedError(f"no collision-free inverse kinematics solution {what} ({found})")
 
     def plan(self, q_goal: np.ndarray, what: str) -> list[np.ndarray]:
-        """A shortcut RRT-Connect path from :attr:`q_reference` to ``q_goal``, free in the map."""
+        """A shortcut RRT-Connect path from :attr:`q_reference` to ``q_goal``, free in the map.
+
+        Every edge is certified by the checker's
+        :meth:`~pandalab.collision.CollisionChecker.edge_is_free`.
+        """
         q_start, reasons = self.q_reference, []
+        is_free, edge_free = self.checker.is_free, self.checker.edge_is_free
         for _ in range(self.planning_attempts):
             try:
-                path = planning.rrt_connect(q_start, q_goal, self.checker.is_free, rng=self.rng,
-                                            time_budget_s=10.0)
-                return planning.shortcut(path, self.checker.is_free, rng=self.rng)
+                path = planning.rrt_connect(q_start, q_goal, is_free, rng=self.rng,
+                                            time_budget_s=10.0, edge_free=edge_free)
+                return planning.shortcut(path, is_free, rng=self.rng, edge_free=edge_free)
             except PlanningError as error:
                 reasons.append(error.reason)
         raise TaskAbortedError(f"no collision-free path {what} after "

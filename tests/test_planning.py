@@ -122,7 +122,7 @@ def test_only_non_adjacent_pairs_are_checked():
 
 def test_culling_agrees_with_checking_every_pair(checker):
     """The AABB culling never hides a pair within the margin."""
-    _, pairs, _, _ = checker._scene()
+    pairs = checker._scene().pairs
     for q in random_configurations(np.random.default_rng(2), 60, margin=0.0):
         free = checker.is_free(q)   # also leaves the robot at q
         every_pair = not any(
@@ -212,6 +212,56 @@ def test_shortcut_is_shorter_and_free(wall_path, checker, exact, resolution_1mm)
     assert planning.path_length(short) <= planning.path_length(wall_path)
     assert planning.path_length(short) < 0.9 * planning.path_length(wall_path)
     assert edges_free(short, exact.is_free, resolution_1mm)
+
+
+def test_planners_on_certified_edges(checker, exact, resolution_1mm):
+    """edge_free replaces the sampled edges everywhere: tree steps, shortcuts, last pass."""
+    seen = []
+
+    def certified(q_a, q_b):
+        seen.append(np.linalg.norm(q_b - q_a))
+        return checker.edge_is_free(q_a, q_b)
+
+    path = planning.rrt_connect(Q_START, Q_GOAL, checker.is_free, rng=0, edge_free=certified)
+    assert np.array_equal(path[0], Q_START) and np.array_equal(path[-1], Q_GOAL)
+    assert edges_free(path, exact.is_free, resolution_1mm)
+    assert len(seen) > len(path) - 1
+    again = planning.rrt_connect(Q_START, Q_GOAL, checker.is_free, rng=0,
+                                 edge_free=checker.edge_is_free)
+    assert all(np.array_equal(a, b) for a, b in zip(again, path, strict=True))
+    seen.clear()
+    short = planning.shortcut(path, checker.is_free, rng=0, edge_free=certified)
+    assert len(seen) > 0
+    assert np.array_equal(short[0], Q_START) and np.array_equal(short[-1], Q_GOAL)
+    assert planning.path_length(short) < 0.9 * planning.path_length(path)
+    assert edges_free(short, exact.is_free, resolution_1mm)
+    with CollisionChecker() as c:
+        path = planning.rrt(robot.Q_READY, Q_START, c.is_free, rng=1, goal_bias=0.2,
+                            edge_free=c.edge_is_free)
+        assert np.array_equal(path[-1], Q_START)
+        assert all(c.edge_is_free(a, b) for a, b in zip(path, path[1:], strict=False))
+
+
+def test_edge_free_must_be_callable(checker):
+    with pytest.raises(TypeError, match="edge_free must be callable, got float"):
+        planning.rrt_connect(Q_START, Q_GOAL, checker.is_free, edge_free=0.005)
+    with pytest.raises(TypeError, match="edge_free must be callable"):
+        planning.shortcut([Q_START, Q_GOAL], checker.is_free, edge_free="yes")
+
+
+def test_a_path_whose_ends_see_each_other_shortcuts_to_the_straight_line():
+    """And the generator ends where the 100 iterations would have left it."""
+    with CollisionChecker() as c:
+        path = planning.rrt_connect(robot.Q_READY, Q_START, c.is_free, rng=3)
+        assert len(path) > 2
+        for edge_free in (None, c.edge_is_free):
+            rng, twin = np.random.default_rng(4), np.random.default_rng(4)
+            short = planning.shortcut(path, c.is_free, rng=rng, edge_free=edge_free)
+            assert len(short) == 2
+            assert np.array_equal(short[0], path[0]) and np.array_equal(short[-1], path[-1])
+            for _ in range(100):
+                twin.uniform(0.0, 1.0, size=2)
+            assert rng.bit_generator.state == twin.bit_generator.state
 
 
 def test_rrt_with_goal_bias_solves_an_easy_query():
