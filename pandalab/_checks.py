@@ -147,10 +147,11 @@ class StateBounds:
         for x in rates:
             if type(x) is not np.ndarray or x.dtype is not _FLOAT64 or x.shape != shape:
                 return False
-            squares += x.dot(x)
+            values = x.tolist()
+            squares += sum(map(operator.mul, values, values))
         # Every rate entry within +-RATE_BOUND if all their squares sum to at most
-        # RATE_BOUND^2 (NaN, inf and overflows fail the comparison); the slow path
-        # decides the rest exactly.
+        # RATE_BOUND^2 (NaN, inf and overflows, inf in Python floats without a
+        # warning, fail the comparison); the slow path decides the rest exactly.
         return squares <= _RATE_BOUND_SQUARED
 
 
