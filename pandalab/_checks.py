@@ -143,16 +143,15 @@ class StateBounds:
         if not (all(map(operator.le, self._low, values))
                 and all(map(operator.le, values, self._high))):
             return False
-        squares = 0.0
+        values = []
         for x in rates:
             if type(x) is not np.ndarray or x.dtype is not _FLOAT64 or x.shape != shape:
                 return False
-            values = x.tolist()
-            squares += sum(map(operator.mul, values, values))
+            values += x.tolist()
         # Every rate entry within +-RATE_BOUND if all their squares sum to at most
         # RATE_BOUND^2 (NaN, inf and overflows, inf in Python floats without a
         # warning, fail the comparison); the slow path decides the rest exactly.
-        return squares <= _RATE_BOUND_SQUARED
+        return sum(map(operator.mul, values, values)) <= _RATE_BOUND_SQUARED
 
 
 def as_count(n, name: str, minimum: int, maximum: int | None = None) -> int:

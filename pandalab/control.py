@@ -89,8 +89,21 @@ def as_gain(K, name: str, n: int = N) -> np.ndarray:
     >>> as_gain([1.0, 2.0], "K_D", n=2)
     array([[1., 0.],
            [0., 2.]])
+
+    Every entry is at most :data:`GAIN_BOUND` in magnitude.
     """
-    return as_spd_matrix(K, name, n)
+    gain = as_spd_matrix(K, name, n)
+    largest = float(np.abs(gain).max())
+    if largest > GAIN_BOUND:
+        raise ValueError(f"{name} has an entry of magnitude {largest:.3g}, above the "
+                         f"bound {GAIN_BOUND:.0e}")
+    return gain
+
+
+GAIN_BOUND = 1e6
+"""Largest magnitude of a gain's entry accepted by :func:`as_gain`: a thousand times
+the stiffest joint servo (600 N m/rad), small enough that a gain times any accepted
+state (:data:`pandalab._checks.RATE_BOUND`) stays finite."""
 
 
 PD_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)

@@ -56,6 +56,7 @@ def test_as_gain_accepts_scalar_diagonal_and_matrix():
     ([1.0, 0.0], "smallest eigenvalue 0"),
     ([1.0, np.nan], "contains NaN or inf"),
     (np.ones(3), r"shape \(3,\)"),
+    ([1.0, 2e6], r"K_D has an entry of magnitude 2e\+06, above the bound 1e\+06"),
 ])
 def test_as_gain_rejects_what_is_not_spd(K, match):
     with pytest.raises(ValueError, match=match):
