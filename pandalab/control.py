@@ -49,7 +49,12 @@ import numpy as np
 from pandalab import robot
 from pandalab._checks import RATE_BOUND, as_bounded_vector, as_positive, as_spd_matrix, as_vector
 from pandalab._linalg import spd_inverse, spd_solve
-from pandalab.dynamics import PointMassPayload, loaded_forward_dynamics
+from pandalab.dynamics import (
+    RIGID_PAYLOAD_PARAMETERS,
+    PointMassPayload,
+    RigidPayload,
+    loaded_forward_dynamics,
+)
 from pandalab.estimation import friction_estimate
 
 N = robot.N_JOINTS
@@ -450,14 +455,19 @@ class AdaptiveController:
         tau = reference + Y * self.m_hat - self._damping_gain(q) @ s
         if self.coulomb is not None:
             tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
-        if self.adapt and (self.rest_speed == 0.0
-                           or dq_d @ dq_d > self.rest_speed * self.rest_speed):
+        if self._adapting(dq_d):
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
             # only ever moves m_hat towards a true mass inside the interval.
             step = self.m_hat - self.dt * self.gamma * float(Y @ s)
             self.m_hat = min(max(step, 0.0), self.m_max)
             self._add_to_average(self.m_hat)
         return _clip(tau)
+
+    def _adapting(self, dq_d: np.ndarray) -> bool:
+        """Whether the estimate advances this period (``adapt``, and the reference
+        faster than ``rest_speed``)."""
+        return self.adapt and (self.rest_speed == 0.0
+                               or dq_d @ dq_d > self.rest_speed * self.rest_speed)
 
     def lyapunov(self, M, m_true: float, q, dq, q_d, dq_d) -> float:
         r""":math:`V = \tfrac12 s^\top M s + \tfrac1{2\gamma}(\hat m - m)^2` (evaluation only).
@@ -471,6 +481,146 @@ class AdaptiveController:
         """
         s = self.sliding(*_state(q, dq), *_reference(q_d, dq_d, np.zeros(N))[:2])
         return float(0.5 * s @ np.asarray(M) @ s + 0.5 * (self.m_hat - m_true) ** 2 / self.gamma)
+
+
+RIGID_PAYLOAD_GAINS = {"m": 5.0, "h": 0.3, "I": 1.0}
+r"""Default adaptation gains of :class:`RigidPayloadController` by the parameter's
+first letter: the mass [kg^2/(N m)] as :class:`AdaptiveController`'s, the first
+moment and the inertia below their limits at 1 kHz with :math:`K_D = 30\hat M`."""
+
+
+class RigidPayloadController(AdaptiveController):
+    r"""Slotine-Li adaptive control of a rigid payload: its mass, centre of mass and,
+    if asked, its inertia.
+
+    .. math::
+
+        \tau = \hat M\ddot q_r + \hat C\dot q_r + \hat G
+               + Y_\theta(q, \dot q, \dot q_r, \ddot q_r)\,\hat\theta - K_D s, \qquad
+        \dot{\hat\theta} = -\Gamma\, Y_\theta^\top s,
+
+    over the chosen columns of :class:`~pandalab.dynamics.RigidPayload`'s regressor.
+    With :math:`V = \tfrac12 s^\top M s + \tfrac12\tilde\theta^\top\Gamma^{-1}\tilde\theta`,
+    :math:`\dot V = -s^\top K_D s` for an exact arm model: the proof of the point mass
+    with a vector of parameters (:func:`pandalab.lyapunov.slotine_li_lyapunov` is that
+    vector case). The mass is projected on :math:`[0, m_{\max}]`; with a diagonal
+    :math:`\Gamma`, clamping one component is the projection in the metric of
+    :math:`\Gamma^{-1}`, so the projection lemma holds as for the point mass.
+
+    Parameters
+    ----------
+    model, dt
+        As for :class:`AdaptiveController`, and so are the keywords not listed here.
+    parameters : tuple of str
+        The adapted parameters, in the order of
+        :data:`~pandalab.dynamics.RIGID_PAYLOAD_PARAMETERS`, starting with ``"m"``;
+        the default is the mass and its first moment (the centre of mass). The
+        others are held at zero.
+    gamma : float or array_like, optional
+        :math:`\Gamma`'s diagonal, one entry per parameter (a float: all alike); by
+        default :data:`RIGID_PAYLOAD_GAINS` by the parameter's kind. A gain is stable
+        at the period :math:`\Delta t` only while
+        :math:`\Delta t\,\lambda_{\max}(\Gamma Y_\theta^\top K_D^{-1} Y_\theta) < 2`:
+        the first moment acts on the light wrist, so its gain is far below the mass's.
+
+    Attributes
+    ----------
+    theta_hat : ndarray, shape (len(parameters),)
+        The current estimate; ``m_hat`` is its mass.
+    """
+
+    def __init__(self, model: DynamicsModel, dt: float, *,
+                 parameters: tuple[str, ...] = ("m", "h_x", "h_y", "h_z"), gamma=None,
+                 **keywords):
+        self._columns = _parameter_columns(parameters)
+        self.parameters = tuple(parameters)
+        self.theta_hat = np.zeros(len(self.parameters))
+        if gamma is None:
+            gamma = [RIGID_PAYLOAD_GAINS[name[0]] for name in self.parameters]
+        gains = np.broadcast_to(np.asarray(gamma, dtype=float), self.theta_hat.shape)
+        for name, value in zip(self.parameters, gains, strict=True):
+            as_positive(value, f"gamma for {name}", 1e6)
+        super().__init__(model, dt, gamma=float(gains[0]), **keywords)
+        self.Gamma = gains.copy()
+        self._reference_torque = _trusted(model, "reference_torque")
+
+    @property
+    def m_hat(self) -> float:
+        """The estimated mass [kg]."""
+        return float(self.theta_hat[0])
+
+    @m_hat.setter
+    def m_hat(self, value: float) -> None:
+        self.theta_hat[0] = value
+
+    def restart_average(self) -> None:
+        """A new mean of :attr:`theta_hat`, as :meth:`AdaptiveController.restart_average`."""
+        super().restart_average()
+        self._theta_sum = np.zeros_like(self.theta_hat)
+
+    @property
+    def theta_average(self) -> np.ndarray:
+        """Mean of :attr:`theta_hat` over the adapting periods since :meth:`restart_average`."""
+        return self._theta_sum / self._periods if self._periods else self.theta_hat.copy()
+
+    @property
+    def centre_estimate(self) -> np.ndarray:
+        r"""The centre of mass in the grasp frame, :math:`\hat h / \hat m` [m], shape (3,),
+        from the averaged estimate (zero while the mass estimate is)."""
+        theta = dict(zip(self.parameters, self.theta_average, strict=True))
+        h = np.array([theta.get(name, 0.0) for name in ("h_x", "h_y", "h_z")])
+        m = theta["m"]
+        return h / m if m > 0 else np.zeros(3)
+
+    def _add_to_average(self, m_hat: float) -> None:
+        super()._add_to_average(m_hat)      # may restart the mean, and with it this sum
+        self._theta_sum += self.theta_hat
+
+    def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
+        dq_r = dq_d - self.Lambda @ (q - q_d)
+        ddq_r = ddq_d - self.Lambda @ (dq - dq_d)
+        s = dq - dq_r
+        Y = _RIGID_PAYLOAD._regressor(q, dq, dq_r, ddq_r)[:, self._columns]
+        tau = (self._reference_torque(q, dq, dq_r, ddq_r) + Y @ self.theta_hat
+               - self._damping_gain(q) @ s)
+        if self.coulomb is not None:
+            tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
+        if self._adapting(dq_d):
+            theta = self.theta_hat - self.dt * self.Gamma * (Y.T @ s)
+            theta[0] = min(max(theta[0], 0.0), self.m_max)
+            self.theta_hat = theta
+            self._add_to_average(self.m_hat)
+        return _clip(tau)
+
+    def lyapunov(self, M, theta_true, q, dq, q_d, dq_d) -> float:
+        r""":math:`V = \tfrac12 s^\top M s + \tfrac12\tilde\theta^\top\Gamma^{-1}\tilde\theta`
+        (evaluation only); ``theta_true`` the true parameters of :attr:`parameters`,
+        or a float: a point mass of that many kilograms at the grasp point."""
+        truth = np.zeros_like(self.theta_hat)
+        if np.ndim(theta_true) == 0:
+            truth[0] = float(theta_true)
+        else:
+            truth = as_vector(theta_true, "theta_true", len(self.parameters))
+        s = self.sliding(*_state(q, dq), *_reference(q_d, dq_d, np.zeros(N))[:2])
+        error = self.theta_hat - truth
+        return float(0.5 * s @ np.asarray(M) @ s + 0.5 * error @ (error / self.Gamma))
+
+
+_RIGID_PAYLOAD = RigidPayload()
+
+
+def _parameter_columns(parameters) -> np.ndarray:
+    """The columns of :data:`~pandalab.dynamics.RIGID_PAYLOAD_PARAMETERS` named, or
+    ValueError unless they start with the mass and keep that order."""
+    names = tuple(parameters)
+    unknown = [name for name in names if name not in RIGID_PAYLOAD_PARAMETERS]
+    if unknown:
+        raise ValueError(f"parameters {unknown} are not among {RIGID_PAYLOAD_PARAMETERS}")
+    columns = np.array([RIGID_PAYLOAD_PARAMETERS.index(name) for name in names])
+    if not names or names[0] != "m" or np.any(np.diff(columns) <= 0):
+        raise ValueError(f"parameters = {names} must start with 'm' and follow the order "
+                         f"of {RIGID_PAYLOAD_PARAMETERS}, each once")
+    return columns
 
 
 DERIVATIVE_STEP = 1e-5

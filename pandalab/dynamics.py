@@ -31,7 +31,14 @@ import numpy as np
 import pinocchio as pin
 
 from pandalab import rigid_body, robot
-from pandalab._checks import RATE_BOUND, Bounds, StateBounds, as_bounded_vector, as_positive
+from pandalab._checks import (
+    RATE_BOUND,
+    Bounds,
+    StateBounds,
+    as_bounded_vector,
+    as_positive,
+    as_vector,
+)
 from pandalab._linalg import spd_solve
 from pandalab.errors import SimulationClosedError
 
@@ -120,6 +127,110 @@ class PointMassPayload:
         :math:`M_1 = \partial u/\partial \ddot q` (Pinocchio's analytical RNEA derivatives)."""
         u_q, u_dq, M_1 = pin.computeRNEADerivatives(self._unit, self._unit_data, q, dq, ddq)
         return self._unit_data.tau.copy(), u_q.copy(), u_dq.copy(), M_1.copy()
+
+
+RIGID_PAYLOAD_PARAMETERS = ("m", "h_x", "h_y", "h_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz",
+                            "I_zz")
+"""The ten inertial parameters of a rigid payload, in the grasp frame and about its
+origin (Pinocchio's order): the mass [kg], the first moment :math:`h = m c` of a
+centre of mass at :math:`c` [kg m], and the inertia [kg m^2]."""
+
+
+def rigid_payload_parameters(mass: float, centre=(0.0, 0.0, 0.0), inertia=None) -> np.ndarray:
+    r"""The :data:`RIGID_PAYLOAD_PARAMETERS` of a body held in the hand, shape (10,).
+
+    Parameters
+    ----------
+    mass : float
+        [kg], in [0, 10].
+    centre : array_like, shape (3,)
+        Its centre of mass in the grasp frame [m].
+    inertia : array_like, shape (3, 3), optional
+        Its rotational inertia about that centre, in the grasp frame's axes
+        [kg m^2]; default zero (a point mass at ``centre``).
+
+    Examples
+    --------
+    A point mass 3 cm along the grasp frame's x: first moment 0.03 kg m per kg,
+    inertia about the grasp point :math:`m(\|c\|^2 I - c c^\top)`.
+
+    >>> rigid_payload_parameters(1.0, [0.03, 0.0, 0.0]).round(4).tolist()
+    [1.0, 0.03, 0.0, 0.0, 0.0, 0.0, 0.0009, 0.0, 0.0, 0.0009]
+    """
+    mass = as_positive(mass, "mass", 10.0, allow_zero=True)
+    centre = as_vector(centre, "centre", 3)
+    inertia = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float)
+    if inertia.shape != (3, 3) or not np.all(np.isfinite(inertia)):
+        raise ValueError(f"inertia must be a finite (3, 3) array, got shape {inertia.shape}")
+    return pin.Inertia(mass, centre, inertia).toDynamicParameters()
+
+
+class RigidPayload:
+    r"""What a rigid body held in the hand adds to the arm's dynamics: linear in its
+    ten inertial parameters :math:`\theta` (:data:`RIGID_PAYLOAD_PARAMETERS`).
+
+    A body's wrench on the link that holds it is linear in its spatial inertia, so
+    its joint torques are :math:`Y_\theta(q, \dot q, \dot q_r, \ddot q_r)\,\theta`
+    with :math:`Y_\theta` pure kinematics. Pinocchio's joint-torque regressor gives
+    the columns of the last link, with :math:`\theta` in that link's frame; a fixed
+    linear map (the parallel-axis theorem and a rotation) moves them to the grasp
+    frame. The mass column, :math:`\theta = (1, 0, \dots, 0)`, is the point-mass
+    regressor :math:`Y_m` of :class:`PointMassPayload`.
+
+    Parameters
+    ----------
+    finger_opening : float
+        Opening of each finger [m] (the model's fingers are locked at it).
+    """
+
+    def __init__(self, finger_opening: float = robot.FINGER_OPENING_MAX):
+        opening = as_positive(finger_opening, "finger_opening", robot.FINGER_OPENING_MAX,
+                              allow_zero=True)
+        model = rigid_body.arm_model(opening)
+        grasp = model.frames[rigid_body.frame_id(model, "grasp")]
+        joint = grasp.parentJoint
+        self._columns = slice(10 * (joint - 1), 10 * joint)
+        self._model, self._data = model, model.createData()
+        free = rigid_body.without_gravity(model)
+        self._free, self._free_data = free, free.createData()
+        self._to_link = _parameter_map(grasp.placement)
+
+    def regressor(self, q: np.ndarray, dq: np.ndarray, dq_r: np.ndarray,
+                  ddq_r: np.ndarray) -> np.ndarray:
+        r""":math:`Y_\theta` [N m per unit of each parameter], shape (7, 10).
+
+        The velocity terms are bilinear in :math:`(\dot q, \dot q_r)`, formed by
+        polarisation as in :meth:`PointMassPayload.regressor`; parameters as there.
+        """
+        return self._regressor(*_state(_REFERENCE, q, dq, dq_r, ddq_r))
+
+    def _regressor(self, q, dq, dq_r, ddq_r) -> np.ndarray:
+        columns = self._columns
+        inertial = pin.computeJointTorqueRegressor(self._model, self._data, q, _ZERO,
+                                                   ddq_r)[:, columns]
+        plus = pin.computeJointTorqueRegressor(self._free, self._free_data, q, dq + dq_r,
+                                               _ZERO)[:, columns]
+        minus = pin.computeJointTorqueRegressor(self._free, self._free_data, q, dq - dq_r,
+                                                _ZERO)[:, columns]
+        return (inertial + 0.25 * (plus - minus)) @ self._to_link
+
+
+def _parameter_map(placement: pin.SE3) -> np.ndarray:
+    """The (10, 10) matrix taking a body's parameters in the frame at ``placement``
+    to the parameters of the same body in its parent's frame.
+
+    The map is linear; it is found from ten bodies whose parameters span the space
+    (seeded, so the same map every time), ``T = Theta_parent Theta^-1``.
+    """
+    rng = np.random.default_rng(0)
+    bodies = []
+    for _ in range(10):
+        root = rng.standard_normal((3, 3))
+        bodies.append(pin.Inertia(rng.uniform(0.5, 2.0), rng.uniform(-0.1, 0.1, 3),
+                                  root @ root.T + np.eye(3)))
+    local = np.column_stack([b.toDynamicParameters() for b in bodies])
+    parent = np.column_stack([placement.act(b).toDynamicParameters() for b in bodies])
+    return np.linalg.solve(local.T, parent.T).T
 
 
 class PandaModel:
