@@ -6,8 +6,13 @@ import pytest
 from conftest import random_configurations
 
 from pandalab import control, rigid_body, robot, trajectory
-from pandalab.dynamics import (RIGID_PAYLOAD_PARAMETERS, PandaModel, PointMassPayload,
-                               RigidPayload, rigid_payload_parameters)
+from pandalab.dynamics import (
+    RIGID_PAYLOAD_PARAMETERS,
+    PandaModel,
+    PointMassPayload,
+    RigidPayload,
+    rigid_payload_parameters,
+)
 from pandalab.sim import GRASP_LINK, PandaSim
 
 Q0 = robot.Q_READY
