@@ -118,6 +118,20 @@ def test_damping_eigenvalue_names_a_missing_period(model):
     assert "no answer yet" in check.damping_eigenvalue(None, q, K_D_CONSTANT, dt).message
 
 
+def test_first_moment_gain_limit_names_the_factor_of_two(model):
+    from pandalab.dynamics import RigidPayload
+
+    q, dt = robot.Q_READY, 1e-3
+    Y_h = RigidPayload().regressor(q, ZERO, ZERO, ZERO)[:, 1:4]
+    largest = np.linalg.eigvalsh(Y_h.T @ np.linalg.solve(30.0 * model.mass_matrix(q), Y_h)).max()
+    assert check.first_moment_gain_limit(2.0 / (dt * largest), q, 30.0, dt)
+    half = check.first_moment_gain_limit(1.0 / (dt * largest), q, 30.0, dt)
+    assert not half and "not 1" in half.message
+    no_dt = check.first_moment_gain_limit(2.0 / largest, q, 30.0, dt)
+    assert not no_dt and "period" in no_dt.message
+    assert "no answer yet" in check.first_moment_gain_limit(None, q, 30.0, dt).message
+
+
 @pytest.mark.parametrize("checker, right", [(check.noisy_adaptation_gain, "b"),
                                             (check.off_centre_grip, "c")])
 def test_why_exercises_explain_every_option(checker, right):

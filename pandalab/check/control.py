@@ -14,11 +14,11 @@ import sympy as sp
 
 from pandalab import control, lyapunov, symbolic, two_link
 from pandalab.check._results import CheckResult, choice, compare, exercise
-from pandalab.dynamics import PandaModel
+from pandalab.dynamics import PandaModel, RigidPayload
 
 __all__ = ["adaptive_offset", "computed_torque_offset", "damping_eigenvalue",
-           "noisy_adaptation_gain", "off_centre_grip", "pd_gravity_power",
-           "proposal_power", "regressor_at_rest", "tracking_convergence"]
+           "first_moment_gain_limit", "noisy_adaptation_gain", "off_centre_grip",
+           "pd_gravity_power", "proposal_power", "regressor_at_rest", "tracking_convergence"]
 
 _ZERO = np.zeros(control.N)
 
@@ -296,3 +296,29 @@ def off_centre_grip(answer) -> CheckResult:
     the grasp point, (d) it is heavier.
     """
     return choice(answer, "c", _GRIP_OPTIONS, "the reason")
+
+
+@exercise("compute")
+def first_moment_gain_limit(answer, q, damping, dt) -> CheckResult:
+    r"""Exercise: the largest gain :math:`\Gamma_h` (the same for :math:`h_x, h_y, h_z`)
+    for which the first moment's update is stable at rest at ``q``, with
+    :math:`K_D = \kappa M(q)` (``damping`` :math:`\kappa` [1/s], the payload-free
+    :class:`pandalab.dynamics.PandaModel`) and the period ``dt`` [s]:
+    :math:`2 / (\Delta t\, \lambda_{\max}(Y_h^\top K_D^{-1} Y_h))`, with :math:`Y_h`
+    the first-moment columns of :class:`pandalab.dynamics.RigidPayload`'s regressor.
+    """
+    q = np.asarray(q, dtype=float)
+    Y_h = RigidPayload().regressor(q, _ZERO, _ZERO, _ZERO)[:, 1:4]
+    with PandaModel() as model:
+        K_D = damping * model.mass_matrix(q)
+    largest = np.linalg.eigvalsh(Y_h.T @ np.linalg.solve(K_D, Y_h)).max()
+    expected = 2.0 / (dt * largest)
+    result = compare(answer, expected, "largest stable Γ_h", rtol=1e-6)
+    if result or answer is None:
+        return result
+    if _close(answer, 1.0 / (dt * largest)):
+        return _hint(result, "The limit is 2, not 1: the update's factor per period, "
+                             "1 − Δt Γ λ, must stay above −1")
+    if _close(answer, 2.0 / largest):
+        return _hint(result, "Divide by the period Δt as well: λ is a rate [1/s]")
+    return result
