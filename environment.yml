@@ -4,7 +4,7 @@
 #   make test VENV=$CONDA_PREFIX  # (it first installs the full lock into it)
 #
 # The pip section lists pandalab's direct dependencies (pyproject.toml: runtime
-# plus the book and test extras) at the versions pinned in requirements.txt;
+# plus the book, test and franka extras) at the versions pinned in requirements.txt;
 # pip resolves the rest. tests/test_packaging.py keeps the three files in step.
 # torch: from PyPI alone, torch==2.13.0 on Linux is the multi-GB CUDA build; the
 # extra index below is PyTorch's CPU wheel index, where the same pin matches the
@@ -44,5 +44,7 @@ dependencies:
       - packaging==26.4
       - websocket-client==1.9.2
       - pillow==13.0.0
+      # franka (the real-arm backend)
+      - pylibfranka==0.21.3
       # the library itself, editable (paths are relative to this file)
       - -e .

@@ -62,3 +62,27 @@ class CheckpointError(PandalabError, ValueError):
         self.path = Path(path)
         self.expected = expected
         self.found = found
+
+
+class FrankaControlError(PandalabError, RuntimeError):
+    """libfranka stopped a motion on the arm (a reflex, a lost connection, a refusal).
+
+    Attributes
+    ----------
+    reflexes : tuple of str
+        The robot's error flags that were set, in libfranka's names (e.g.
+        ``"communication_constraints_violation"``, ``"controller_torque_discontinuity"``);
+        empty when libfranka named none (a lost connection).
+    t : float
+        Time into the motion when it stopped [s].
+    kind : str
+        The libfranka exception's class (``ControlException``, ``NetworkException``, ...).
+    """
+
+    def __init__(self, message: str, reflexes: tuple[str, ...] = (), t: float = float("nan"),
+                 kind: str = ""):
+        named = f" (reflex: {', '.join(reflexes)})" if reflexes else ""
+        super().__init__(f"the arm stopped at t = {t:.3f} s{named}: {message}")
+        self.reflexes = tuple(reflexes)
+        self.t = t
+        self.kind = kind
