@@ -72,6 +72,8 @@ parts:
           - file: appendix/api/trajectory
           - file: appendix/api/control
           - file: appendix/api/loop
+          - file: appendix/api/franka
+          - file: appendix/api/protocol-sim
           - file: appendix/api/skills
           - file: appendix/api/task
           - file: appendix/api/viz
