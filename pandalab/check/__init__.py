@@ -10,7 +10,8 @@ is truthy when the answer is right, so a solution cell can ``assert`` it.
 The checkers are grouped by the book's chapters (:mod:`pandalab.check.modeling`,
 :mod:`~pandalab.check.learning`, :mod:`~pandalab.check.perception`,
 :mod:`~pandalab.check.filtering`, :mod:`~pandalab.check.control`,
-:mod:`~pandalab.check.integration`) and all importable from here. Each is
+:mod:`~pandalab.check.integration`, :mod:`~pandalab.check.real_arm`) and all
+importable from here. Each is
 registered in :data:`EXERCISES` with its kind: ``"compute"`` (a number, a
 vector, a matrix) or ``"why"`` (predict, explain or diagnose: a choice among
 stated options, each with its explanation).
@@ -23,7 +24,15 @@ True
 'compute'
 """
 
-from pandalab.check import control, filtering, integration, learning, modeling, perception
+from pandalab.check import (
+    control,
+    filtering,
+    integration,
+    learning,
+    modeling,
+    perception,
+    real_arm,
+)
 from pandalab.check._results import (
     EXERCISE_TAG,
     EXERCISES,
@@ -39,7 +48,9 @@ from pandalab.check.integration import *  # noqa: F403
 from pandalab.check.learning import *  # noqa: F403
 from pandalab.check.modeling import *  # noqa: F403
 from pandalab.check.perception import *  # noqa: F403
+from pandalab.check.real_arm import *  # noqa: F403
 
 __all__ = ["EXERCISES", "EXERCISE_TAG", "SOLUTION_TAG", "CheckResult", "choice", "compare",
            "exercise", *modeling.__all__, *learning.__all__, *perception.__all__,
-           *filtering.__all__, *control.__all__, *integration.__all__]
+           *filtering.__all__, *control.__all__, *integration.__all__,
+           *real_arm.__all__]
