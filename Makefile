@@ -116,7 +116,7 @@ $(MATHJAX): $(MATHJAX_TGZ)
 	@touch $@
 
 # ------------------------------------------------------------------------ book
-book: $(STAMP) $(MATHJAX)
+book: $(STAMP) $(MATHJAX) $(FRANKA_SIM)
 	@mkdir -p $(BOOK)/_extra/replays
 ifneq ($(filter cache force,$(EXECUTE)),)
 	$(BIN)/python $(BOOK)/_tools/execute_parallel.py $(BUILD)/.jupyter_cache $(NOTEBOOKS) \
@@ -183,7 +183,7 @@ portability: $(STAMP)
 
 # Executes copies of the notebooks, so the sources stay without outputs; the
 # copies keep the book's layout, so relative paths (../_extra/replays) work.
-notebooks: $(STAMP) $(MATHJAX)
+notebooks: $(STAMP) $(MATHJAX) $(FRANKA_SIM)
 	@rm -rf $(TEST_SRC)
 	@mkdir -p $(TEST_SRC)
 	tar -C $(BOOK) --exclude=./_build --exclude='./_extra/replays/*' --exclude='.ipynb_checkpoints' -cf - . | tar -C $(TEST_SRC) -xf -

@@ -30,6 +30,7 @@ parts:
       - file: integration/pick-and-place
       - file: integration/experiments
       - file: integration/faults
+      - file: integration/real-arm
   - caption: Appendix
     chapters:
       - file: appendix/proposal-corrections
