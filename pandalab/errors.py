@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -74,7 +75,8 @@ class FrankaControlError(PandalabError, RuntimeError):
         ``"communication_constraints_violation"``, ``"controller_torque_discontinuity"``);
         empty when libfranka named none (a lost connection).
     t : float
-        Time into the motion when it stopped [s].
+        Time into the motion when it stopped [s]; NaN when it failed before the motion
+        (connecting, setting up).
     kind : str
         The libfranka exception's class (``ControlException``, ``NetworkException``, ...).
     """
@@ -82,7 +84,8 @@ class FrankaControlError(PandalabError, RuntimeError):
     def __init__(self, message: str, reflexes: tuple[str, ...] = (), t: float = float("nan"),
                  kind: str = ""):
         named = f" (reflex: {', '.join(reflexes)})" if reflexes else ""
-        super().__init__(f"the arm stopped at t = {t:.3f} s{named}: {message}")
+        when = f"the arm stopped at t = {t:.3f} s" if not math.isnan(t) else "before the motion"
+        super().__init__(f"{when}{named}: {message}")
         self.reflexes = tuple(reflexes)
         self.t = t
         self.kind = kind

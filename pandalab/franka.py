@@ -50,9 +50,13 @@ import numpy as np
 
 from pandalab import robot
 from pandalab._checks import as_positive, as_vector
+from pandalab.control import PD, AdaptiveController, DynamicsModel
 from pandalab.errors import FrankaControlError
+from pandalab.estimation import JointFilter
+from pandalab.joint_ekf import JointEKF
 from pandalab.loop import RobotSoftware, RunLog
 from pandalab.sim import JointReading
+from pandalab.trajectory import JointTrajectory, time_parameterize
 
 N = robot.N_JOINTS
 
@@ -83,7 +87,7 @@ TOUR_OFFSETS = ((0.4, 0.3, 0.2, 0.3, 0.4, 0.3, 0.4), (-0.4, 0.0, -0.2, 0.0, -0.4
 """The offsets [rad] from :data:`pandalab.robot.Q_READY` that :func:`tour` visits."""
 
 
-def tour(q_start, *, scale: float = 0.25):
+def tour(q_start: np.ndarray, *, scale: float = 0.25) -> JointTrajectory:
     """A first motion for an arm: from ``q_start`` to the ready pose, every joint
     swung both ways (:data:`TOUR_OFFSETS`), and back to ``q_start``, at ``scale``
     of the Panda's velocity and acceleration limits (``trajectory.time_parameterize``).
@@ -95,7 +99,6 @@ def tour(q_start, *, scale: float = 0.25):
     -------
     JointTrajectory
     """
-    from pandalab.trajectory import time_parameterize
     q_start = as_vector(q_start, "q_start", N)
     path = [q_start, robot.Q_READY, *(robot.Q_READY + np.array(d) for d in TOUR_OFFSETS),
             robot.Q_READY, q_start]
@@ -118,7 +121,7 @@ def fr3_limits() -> robot.JointLimits:
     From Franka's FR3 datasheet (the FCI documentation's "Robot and interface
     specifications"; the FR3 URDF's ``<limit>`` tags allow a few mrad more). They
     differ from the Panda's (:func:`pandalab.robot.joint_limits`): joint 6 reaches
-    4.52 rad but not below 0.54 rad, joint 4 stops at -0.152 rad, joints 1-4 are
+    4.52 rad but not below 0.54 rad, joint 4 stops at -0.152 rad, every joint is
     faster, and every joint's acceleration limit is 10 rad/s^2.
 
     Examples
@@ -303,8 +306,9 @@ def _realtime(plf, enforce: bool):
 # The loop
 # --------------------------------------------------------------------------- #
 
-def run(address: str, controller, trajectory, *, duration: float | None = None,
-        joint_filter=None, model=None, config: FrankaConfig | None = None) -> FrankaRun:
+def run(address: str, controller: PD | AdaptiveController, trajectory: JointTrajectory, *,
+        duration: float | None = None, joint_filter: JointFilter | JointEKF | None = None,
+        model: DynamicsModel | None = None, config: FrankaConfig | None = None) -> FrankaRun:
     """Track ``trajectory`` with ``controller`` on the arm at ``address``.
 
     Parameters
@@ -312,7 +316,8 @@ def run(address: str, controller, trajectory, *, duration: float | None = None,
     address : str
         The robot's (or the protocol simulator's) IP address.
     controller : PDGravity, ComputedTorque or AdaptiveController
-        The law, as in :func:`pandalab.loop.run`; its torque includes gravity.
+        The law, as in :func:`pandalab.loop.run`; its torque includes gravity (a
+        PD without it would have the robot's gravity taken out: the arm falls).
     trajectory : JointTrajectory
         The reference, starting where the arm is (within
         ``config.start_tolerance``) and inside :func:`fr3_limits`; held at its end.
@@ -336,7 +341,8 @@ def run(address: str, controller, trajectory, *, duration: float | None = None,
     ValueError
         A reference outside the FR3's limits, or one that does not start at the arm.
     FrankaControlError
-        The robot stopped the motion (a reflex, a lost connection); names the reflex.
+        libfranka failed: the robot stopped the motion (a reflex), the connection
+        failed or was lost, or the robot refused a command; names the reflex.
     TimeoutError
         The loop overran ``config.timeout`` (the motion was finished first).
     ImportError
@@ -356,14 +362,19 @@ def run(address: str, controller, trajectory, *, duration: float | None = None,
     check_reference(reference)
     timeout = 2.0 * steps * CONTROL_PERIOD + 5.0 if config.timeout is None else config.timeout
     plf = _pylibfranka()
-
-    link = _Connection(plf.Robot(address, _realtime(plf, config.realtime)))
+    link = _Connection(None)
     try:
-        link.arm.set_collision_behavior(list(config.lower_torque_thresholds),
-                                        list(config.upper_torque_thresholds),
-                                        list(config.lower_force_thresholds),
-                                        list(config.upper_force_thresholds))
-        state = link.arm.read_once()
+        try:
+            link.arm = plf.Robot(address, _realtime(plf, config.realtime))
+            link.arm.set_collision_behavior(list(config.lower_torque_thresholds),
+                                            list(config.upper_torque_thresholds),
+                                            list(config.lower_force_thresholds),
+                                            list(config.upper_force_thresholds))
+            state = link.arm.read_once()
+        except _franka_exceptions(plf) as exc:    # before the motion: no reflex to name
+            raise FrankaControlError(f"{str(exc).strip()} (connecting to {address})",
+                                     _reflexes(plf, str(exc)), t=float("nan"),
+                                     kind=type(exc).__name__) from exc
         _check_start(np.array(state.q), reference[0][0], config.start_tolerance)
         return _loop(plf, link, software, model, reference, steps, config, timeout,
                      np.array(state.tau_J_d))

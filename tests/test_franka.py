@@ -184,6 +184,14 @@ def test_config_rejects_bad_values_by_name():
         franka.run("", None, None)
 
 
+def test_a_refused_connection_is_a_franka_control_error():
+    pytest.importorskip("pylibfranka")
+    with PandaModel() as model:     # nothing serves on this address
+        with pytest.raises(FrankaControlError, match="before the motion: libfranka") as e:
+            franka.run("127.0.33.33", control.PDGravity(model), franka.tour(SIM_START))
+    assert e.value.kind == "NetworkException" and np.isnan(e.value.t)
+
+
 def test_a_missing_pylibfranka_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "pylibfranka", None)
     with pytest.raises(ImportError, match=r"pandalab\[franka\]"):
