@@ -21,6 +21,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,7 +51,7 @@ def _require(what: str, fix: str):
 
 @pytest.fixture(scope="module")
 def server():
-    python = find_python()
+    python = find_python(Path(__file__).resolve().parent)   # the repository's, wherever run
     if python is None or not python.exists():
         _require("the protocol simulator's environment (.cache/franka-sim-venv) is missing",
                  "run 'make franka-sim' (franka-sim==1.1.7, franky-sim==1.0.4)")
