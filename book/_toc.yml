@@ -30,6 +30,7 @@ parts:
       - file: integration/pick-and-place
       - file: integration/experiments
       - file: integration/faults
+      - file: integration/real-arm
   - caption: Appendix
     chapters:
       - file: appendix/proposal-corrections
@@ -72,6 +73,8 @@ parts:
           - file: appendix/api/trajectory
           - file: appendix/api/control
           - file: appendix/api/loop
+          - file: appendix/api/franka
+          - file: appendix/api/protocol-sim
           - file: appendix/api/skills
           - file: appendix/api/task
           - file: appendix/api/viz
