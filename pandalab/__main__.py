@@ -6,7 +6,6 @@ Bad arguments end with exit code 2 and one line on stderr saying what is wrong.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Sequence
 
@@ -43,27 +42,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _import_pybullet_quietly() -> None:
-    """Import pybullet with file descriptor 2 on /dev/null.
-
-    Its C extension writes a banner ("pybullet build time: ...") to stderr when it
-    is imported: a second line after an error message, and noise before the
-    progress bar. An import that fails still raises, and its traceback is printed
-    once stderr is back.
-    """
-    if "pybullet" in sys.modules:
-        return
-    sys.stderr.flush()
-    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        import pybullet  # noqa: F401
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
 def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse bad arguments (exit code 2, one line) before anything runs or is drawn."""
     try:
@@ -75,7 +53,6 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if not 0 < args.mass <= 10.0:
         parser.error(f"--mass {args.mass} is outside (0, 10] kg "
                      f"(the rated payload is {robot.RATED_PAYLOAD_KG} kg)")
-    _import_pybullet_quietly()
     from pandalab import task
 
     try:    # the check pick_and_place makes, before the progress bar starts
@@ -125,7 +102,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     _check(parser, args)
-    _import_pybullet_quietly()
     try:
         return _demo(args) if args.command == "demo" else _train(args)
     except ValueError as error:

@@ -7,7 +7,7 @@ import tempfile
 from pathlib import Path
 from typing import Self
 
-import pybullet as p
+from pandalab._pybullet import p
 
 
 def write_atomic(path: os.PathLike | str, data: str | bytes, mode: int = 0o644) -> Path:

@@ -28,7 +28,6 @@ from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
-import pybullet as p
 
 from pandalab import kinematics, robot, sim
 from pandalab._checks import (
@@ -37,6 +36,7 @@ from pandalab._checks import (
     as_vector,
 )
 from pandalab._lifetime import OwnsClient
+from pandalab._pybullet import p
 from pandalab.errors import SimulationClosedError
 
 DEFAULT_MARGIN = 0.01

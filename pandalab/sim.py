@@ -27,7 +27,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from pandalab import robot
 from pandalab._checks import (
@@ -39,6 +38,7 @@ from pandalab._checks import (
     as_vector,
 )
 from pandalab._lifetime import OwnsClient
+from pandalab._pybullet import p
 from pandalab.errors import SimulationClosedError
 from pandalab.friction import JointFriction, as_friction
 

@@ -13,10 +13,10 @@ from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
-import pybullet as p
 
 from pandalab._checks import as_positive, as_vector
 from pandalab._lifetime import OwnsClient
+from pandalab._pybullet import p
 from pandalab.errors import SimulationClosedError
 
 TWO_LINK_PARAMS: Mapping[str, float] = MappingProxyType({

@@ -35,12 +35,12 @@ import meshcat.geometry as mc_geometry
 import meshcat.path as mc_path
 import meshcat.transformations as mc_tf
 import numpy as np
-import pybullet as p
 import umsgpack
 from IPython.display import HTML
 
 from pandalab import robot
 from pandalab._checks import as_positive
+from pandalab._pybullet import p
 from pandalab.sim import TABLE_CENTRE, TABLE_SIZE, CameraImage
 
 if TYPE_CHECKING:

@@ -48,8 +48,10 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, name):
 
 
 def test_pybullet_is_imported_without_its_banner():
-    code = ("import sys\nfrom pandalab.__main__ import _import_pybullet_quietly\n"
-            "_import_pybullet_quietly()\nimport pybullet\nprint('after', file=sys.stderr)")
+    # The simulator, the collision checker and the replays all import PyBullet
+    # through pandalab._pybullet: the first of them leaves stderr empty.
+    code = ("import sys\nfrom pandalab import sim\nimport pybullet\n"
+            "print('after', file=sys.stderr)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             timeout=120)
     assert result.returncode == 0, result.stderr
