@@ -899,6 +899,83 @@ def plot_tracking_error(runs, *, ax: Axes | None = None, title: str | None = Non
     return ax
 
 
+def plot_cycle_times(interval, cycle_time, *, period: float = 1e-3,
+                     axes: Sequence[Axes] | None = None) -> Sequence[Axes]:
+    """Histograms of a real-time loop's timing, in microseconds, on log counts.
+
+    Top, the wall-clock time between two states of the robot; bottom, the
+    software's share of each cycle (state in to command out). The period is drawn
+    dashed; values beyond twice it are counted in the last bin. Each panel names its
+    median and 99th percentile.
+
+    Parameters
+    ----------
+    interval, cycle_time : array_like, shape (K,)
+        [s]; NaN entries (a first cycle with no interval) are left out.
+    period : float
+        The robot's control period [s].
+    axes : two matplotlib Axes, optional
+        Where to draw; a new column-wide figure when None.
+
+    Returns
+    -------
+    list of matplotlib.axes.Axes
+    """
+    from pandalab import style
+
+    period = as_positive(period, "period", 1.0)
+    if axes is None:
+        axes = style.column_figure(2, sharex=True)[1]
+    top = 2e6 * period
+    bins = np.linspace(0.0, top, 81)
+    for ax, x, what in ((axes[0], interval, "time between states"),
+                        (axes[1], cycle_time, "software's share of a cycle")):
+        us = 1e6 * np.asarray(x, dtype=float)
+        us = us[np.isfinite(us)]
+        ax.hist(np.minimum(us, top), bins=bins)
+        ax.axvline(1e6 * period, color="k", ls="--", lw=0.8)
+        ax.set(yscale="log", ylabel="cycles", title=what)
+        ax.text(0.99, 0.9, f"median {np.median(us):.0f} µs, 99th percentile "
+                f"{np.percentile(us, 99):.0f} µs", transform=ax.transAxes, ha="right",
+                va="top", fontsize="small")
+    axes[1].set_xlabel("µs (longer values in the last bin)")
+    return axes
+
+
+def plot_law_and_command(t, tau, tau_command, joints: Sequence[int] = (1, 3), *,
+                         axes: Sequence[Axes] | None = None) -> Sequence[Axes]:
+    r"""The law's torque :math:`\tau` beside the command sent, :math:`\tau - \hat G(q)`,
+    one panel per joint: what a robot that adds its own gravity receives.
+
+    Parameters
+    ----------
+    t : array_like, shape (K,)
+        [s].
+    tau, tau_command : array_like, shape (K, 7)
+        [N m].
+    joints : sequence of int
+        Joint indices, counted from 0 (the labels count from 1).
+    axes : matplotlib Axes, one per joint, optional
+        Where to draw; a new column-wide figure when None.
+
+    Returns
+    -------
+    list of matplotlib.axes.Axes
+    """
+    from pandalab import style
+
+    if axes is None:
+        axes = style.column_figure(len(joints), sharex=True)[1]
+    tau, tau_command = np.asarray(tau), np.asarray(tau_command)
+    for ax, j in zip(axes, joints, strict=True):
+        ax.plot(t, tau[:, j], label=r"the law's torque $\tau$")
+        ax.plot(t, tau_command[:, j], label=r"the command $\tau - \hat G(q)$")
+        ax.set_ylabel(f"joint {j + 1} [N m]")
+    axes[-1].set_xlabel("t [s]")
+    legend_above(axes[0], ncol=2)
+    return axes
+
+
 def plot_mass_estimate(runs, true_mass, *, band: float = 0.05, ax: Axes | None = None,
                        title: str | None = None) -> Axes:
     r"""Mass estimates :math:`\hat m(t)` of several runs beside the true masses.

@@ -425,3 +425,23 @@ def test_table_is_one_markdown_output_with_formatted_numbers():
         viz.table([(1, 2)], ["a", "b", "c"])
     with pytest.raises(ValueError, match="formats must have 2 entries"):
         viz.table([(1, 2)], ["a", "b"], formats=[""])
+
+
+def test_plot_cycle_times_counts_every_finite_cycle_and_names_the_percentiles(viz_close_figures):
+    rng = np.random.default_rng(4)
+    interval = np.r_[np.nan, 1e-3 + 1e-5 * rng.standard_normal(999), 5e-3]   # one stall
+    share = 1e-4 + 1e-5 * rng.random(1001)
+    top, bottom = viz.plot_cycle_times(interval, share)
+    counts = [sum(patch.get_height() for patch in ax.patches) for ax in (top, bottom)]
+    assert counts == [1000, 1001]                 # the NaN left out, the stall in the last bin
+    assert top.patches[-1].get_height() == 1
+    assert "99th percentile" in top.texts[0].get_text()
+    assert bottom.get_xlabel().startswith("µs")
+
+
+def test_plot_law_and_command_one_panel_per_joint(viz_close_figures):
+    t = np.linspace(0.0, 1.0, 11)
+    tau = np.tile(np.arange(7.0), (11, 1))
+    axes = viz.plot_law_and_command(t, tau, tau - 1.0, joints=(1, 3))
+    assert [ax.get_ylabel() for ax in axes] == ["joint 2 [N m]", "joint 4 [N m]"]
+    np.testing.assert_array_equal(axes[1].get_lines()[1].get_ydata(), tau[:, 3] - 1.0)
