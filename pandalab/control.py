@@ -537,7 +537,11 @@ class RigidPayloadController(AdaptiveController):
         self.theta_hat = np.zeros(len(self.parameters))
         if gamma is None:
             gamma = [RIGID_PAYLOAD_GAINS[name[0]] for name in self.parameters]
-        gains = np.broadcast_to(np.asarray(gamma, dtype=float), self.theta_hat.shape)
+        gains = np.asarray(gamma, dtype=float)
+        if gains.shape not in ((), self.theta_hat.shape):
+            raise ValueError(f"gamma must be a float or have one entry per parameter "
+                             f"({len(self.parameters)}), got shape {gains.shape}")
+        gains = np.broadcast_to(gains, self.theta_hat.shape)
         for name, value in zip(self.parameters, gains, strict=True):
             as_positive(value, f"gamma for {name}", 1e6)
         super().__init__(model, dt, gamma=float(gains[0]), **keywords)

@@ -92,6 +92,16 @@ def test_a_negative_gain_is_refused_by_name():
         control.RigidPayloadController(model, 1e-3, gamma=[5.0, 0.3, -0.3, 0.3])
 
 
+def test_a_gain_per_parameter_or_one_for_all():
+    with PandaModel() as model:
+        ctrl = control.RigidPayloadController(model, 1e-3, gamma=2.0)
+        np.testing.assert_array_equal(ctrl.Gamma, 2.0)        # exact: copied
+        defaults = control.RigidPayloadController(model, 1e-3)
+        assert defaults.Gamma.tolist() == [5.0, 0.3, 0.3, 0.3]
+        with pytest.raises(ValueError, match=r"one entry per parameter \(4\), got shape \(3,\)"):
+            control.RigidPayloadController(model, 1e-3, gamma=[5.0, 0.3, 0.3])
+
+
 def test_the_mass_alone_is_the_point_mass_law(rng):
     """With the mass as its only parameter the law is AdaptiveController's, step by step."""
     with PandaModel() as model:
