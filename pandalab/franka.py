@@ -43,6 +43,7 @@ import functools
 import gc
 import importlib
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -363,6 +364,7 @@ def run(address: str, controller: PD | AdaptiveController, trajectory: JointTraj
     timeout = 2.0 * steps * CONTROL_PERIOD + 5.0 if config.timeout is None else config.timeout
     plf = _pylibfranka()
     link = _Connection(None)
+    scheduling = _scheduling()
     try:
         try:
             link.arm = plf.Robot(address, _realtime(plf, config.realtime))
@@ -380,6 +382,26 @@ def run(address: str, controller: PD | AdaptiveController, trajectory: JointTraj
                      np.array(state.tau_J_d))
     finally:
         link.close()
+        _restore_scheduling(scheduling)
+
+
+def _scheduling() -> tuple[int, int] | None:
+    """The calling thread's scheduling policy and priority (None where the OS has none)."""
+    if not hasattr(os, "sched_getscheduler"):
+        return None
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+
+def _restore_scheduling(scheduling: tuple[int, int] | None) -> None:
+    """Put the calling thread back to ``scheduling``: libfranka raises the thread that
+    controls to the highest real-time priority whenever it may (as root, even with
+    ``kIgnore``), and a Python program left at SCHED_FIFO 99 after the motion starves
+    its own threads and passes the policy to every process it starts."""
+    if scheduling is None:
+        return
+    policy, priority = scheduling
+    if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) != scheduling:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
 
 
 class _Connection:

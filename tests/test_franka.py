@@ -76,10 +76,15 @@ def adaptive_run(server):
     tour = franka.tour(q0)
     with PandaModel() as model:
         law = control.AdaptiveController(model, franka.CONTROL_PERIOD, K_D=franka.FR3_DAMPING)
+        before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
         start = time.monotonic()
         run = franka.run(HOST, law, tour)
         wall = time.monotonic() - start
+        after = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
         gravity = np.array([model.gravity(q) for q in run.log.q[::50]])
+    # libfranka raises the controlling thread to SCHED_FIFO 99 where it may; the run
+    # puts it back, or this test process and all it starts would keep it.
+    assert after == before, (before, after)
     return run, tour, wall, gravity
 
 
