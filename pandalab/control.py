@@ -448,13 +448,10 @@ class AdaptiveController:
         return self._command(*_state(q, dq), *_reference(q_d, dq_d, ddq_d))
 
     def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
-        dq_r = dq_d - self.Lambda @ (q - q_d)
-        ddq_r = ddq_d - self.Lambda @ (dq - dq_d)
-        s = dq - dq_r
+        dq_r, ddq_r, s = self._reference_motion(q, dq, q_d, dq_d, ddq_d)
         reference, Y = self._terms(q, dq, dq_r, ddq_r)
-        tau = reference + Y * self.m_hat - self._damping_gain(q) @ s
-        if self.coulomb is not None:
-            tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
+        tau = self._with_friction(reference + Y * self.m_hat - self._damping_gain(q) @ s,
+                                  dq_d)
         if self._adapting(dq_d):
             # Projection on [0, m_max]: clamping a scalar is the projection, and it
             # only ever moves m_hat towards a true mass inside the interval.
@@ -462,6 +459,18 @@ class AdaptiveController:
             self.m_hat = min(max(step, 0.0), self.m_max)
             self._add_to_average(self.m_hat)
         return _clip(tau)
+
+    def _reference_motion(self, q, dq, q_d, dq_d, ddq_d
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r""":math:`\dot q_r`, :math:`\ddot q_r` and :math:`s = \dot q - \dot q_r`."""
+        dq_r = dq_d - self.Lambda @ (q - q_d)
+        return dq_r, ddq_d - self.Lambda @ (dq - dq_d), dq - dq_r
+
+    def _with_friction(self, tau: np.ndarray, dq_d: np.ndarray) -> np.ndarray:
+        """``tau`` plus the Coulomb feed-forward on the desired velocity, if any."""
+        if self.coulomb is not None:
+            tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
+        return tau
 
     def _adapting(self, dq_d: np.ndarray) -> bool:
         """Whether the estimate advances this period (``adapt``, and the reference
@@ -581,14 +590,10 @@ class RigidPayloadController(AdaptiveController):
         self._theta_sum += self.theta_hat
 
     def _command(self, q, dq, q_d, dq_d, ddq_d) -> np.ndarray:
-        dq_r = dq_d - self.Lambda @ (q - q_d)
-        ddq_r = ddq_d - self.Lambda @ (dq - dq_d)
-        s = dq - dq_r
+        dq_r, ddq_r, s = self._reference_motion(q, dq, q_d, dq_d, ddq_d)
         Y = _RIGID_PAYLOAD._regressor(q, dq, dq_r, ddq_r)[:, self._columns]
-        tau = (self._reference_torque(q, dq, dq_r, ddq_r) + Y @ self.theta_hat
-               - self._damping_gain(q) @ s)
-        if self.coulomb is not None:
-            tau += self.coulomb * np.tanh(dq_d / FRICTION_SMOOTHING)
+        tau = self._with_friction(self._reference_torque(q, dq, dq_r, ddq_r)
+                                  + Y @ self.theta_hat - self._damping_gain(q) @ s, dq_d)
         if self._adapting(dq_d):
             theta = self.theta_hat - self.dt * self.Gamma * (Y.T @ s)
             theta[0] = min(max(theta[0], 0.0), self.m_max)

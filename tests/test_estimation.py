@@ -209,26 +209,40 @@ def _agree(ours, reference, names) -> None:
                                    atol=1e-12 * np.abs(expected).max(), err_msg=name)
 
 
+def _filterpy_twin(ours):
+    """filterpy's general KalmanFilter with ``ours``'s matrices and state, copied."""
+    from filterpy.kalman import KalmanFilter
+
+    twin = KalmanFilter(dim_x=ours.dim_x, dim_z=ours.dim_z, dim_u=ours.dim_u)
+    for name in ("x", "F", "B", "Q", "P", "H", "R"):
+        setattr(twin, name, getattr(ours, name).copy())
+    return twin
+
+
+def _step_both(ours, reference, rng, after_predict=None):
+    """One predict (random torque) and one update (a noisy reading) of both filters."""
+    u = rng.normal(0.0, 5.0, (7, 1))
+    ours.predict(u=u)
+    reference.predict(u=u)
+    if after_predict is not None:
+        after_predict()
+    z = reference.x[:ours.dim_z, 0] + rng.normal(0.0, 1e-3, ours.dim_z)
+    ours.update(z)
+    reference.update(z.reshape(-1, 1))
+
+
 @pytest.mark.parametrize("sigma_dq", [None, 0.05])
 def test_the_joint_filters_update_is_filterpys(sigma_dq, rng):
     """The joint filter's predict and update (per joint without velocity readings,
     in slices of P with them) against filterpy's own on the same filter: estimates,
     covariances, gains and likelihoods agree to rounding over 200 steps."""
-    from filterpy.kalman import KalmanFilter
 
     ours = JointFilter(1e-3, 1e-3, sigma_dq=sigma_dq).kf
     assert isinstance(ours, PerJointKalmanFilter) == (sigma_dq is None)
-    reference = KalmanFilter(dim_x=14, dim_z=ours.dim_z, dim_u=7)
-    for name in ("x", "F", "B", "Q", "P", "H", "R"):
-        setattr(reference, name, getattr(ours, name).copy())
+    reference = _filterpy_twin(ours)
     for _ in range(200):
-        u = rng.normal(0.0, 5.0, (7, 1))
-        ours.predict(u=u)
-        reference.predict(u=u)
-        _agree(ours, reference, ("x_prior", "P_prior"))
-        z = reference.x[:ours.dim_z, 0] + rng.normal(0.0, 1e-3, ours.dim_z)
-        ours.update(z)
-        reference.update(z.reshape(-1, 1))
+        _step_both(ours, reference, rng,
+                   after_predict=lambda: _agree(ours, reference, ("x_prior", "P_prior")))
         _agree(ours, reference, ("x", "P", "K", "S", "SI", "y", "x_post", "P_post"))
         assert ours.log_likelihood == pytest.approx(reference.log_likelihood, rel=1e-9)
 
@@ -249,22 +263,14 @@ def test_the_per_joint_filter_keeps_the_joints_apart(rng):
 def test_a_coupled_matrix_makes_the_per_joint_filter_filterpys(rng):
     """A Q that couples joints is not of the per-joint form: the filter then runs
     filterpy's general equations, and agrees with filterpy from there on."""
-    from filterpy.kalman import KalmanFilter
 
     ours = JointFilter(1e-3, 1e-3).kf
     coupled = ours.Q.copy()
     coupled[0, 1] = coupled[1, 0] = 0.5 * coupled[0, 0]
     ours.Q = coupled
-    reference = KalmanFilter(dim_x=14, dim_z=7, dim_u=7)
-    for name in ("x", "F", "B", "Q", "P", "H", "R"):
-        setattr(reference, name, getattr(ours, name).copy())
+    reference = _filterpy_twin(ours)
     for _ in range(20):
-        u = rng.normal(0.0, 5.0, (7, 1))
-        ours.predict(u=u)
-        reference.predict(u=u)
-        z = reference.x[:7, 0] + rng.normal(0.0, 1e-3, 7)
-        ours.update(z)
-        reference.update(z.reshape(-1, 1))
+        _step_both(ours, reference, rng)
         assert ours._per_joint() is None
         _agree(ours, reference, ("x", "P", "K"))
 
