@@ -63,9 +63,15 @@ def check_within(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str,
     outside = (x < lower - tol) | (x > upper + tol)
     if np.any(outside):
         i = int(np.flatnonzero(outside)[0])
-        raise ValueError(f"{name}[{i}] = {x[i]:.4f} {unit} is outside "
-                         f"[{lower[i]:.4f}, {upper[i]:.4f}]")
+        raise ValueError(f"{name}[{i}] = {_number(x[i])} {unit} is outside "
+                         f"[{_number(lower[i])}, {_number(upper[i])}]")
     return x
+
+
+def _number(value: float) -> str:
+    """``value`` to four decimals, or to four significant digits when that would be
+    long (a fuzzed 9e307 in full has 308 digits)."""
+    return f"{value:.4f}" if abs(value) < 1e6 else f"{value:.4g}"
 
 
 def as_positive(x, name: str, upper: float = np.inf, allow_zero: bool = False) -> float:

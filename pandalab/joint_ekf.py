@@ -117,7 +117,7 @@ class JointEKF:
     sigma_payload : float
         Random-walk intensity of the mass [kg/sqrt(s)]: lets the mass state absorb
         what the arm model misses along the payload's direction (0 for the true
-        model, whose payload is a constant).
+        model, whose payload is a constant). Needs the mass state (``payload_std``).
     q0, dq0 : ndarray, shape (7,), optional
         Initial estimate (default: the ready pose at rest), with standard
         deviations ``sigma_q`` and ``sigma_dq0``.
@@ -202,9 +202,10 @@ class JointEKF:
         if payload_std is not None:
             self.kf.x[self._m, 0] = as_float_in(payload_mean, "payload_mean", 0.0,
                                                 MAX_PAYLOAD, "kg")
-        elif payload_mean != 0.0:
-            raise ValueError(f"payload_mean = {payload_mean} needs a mass state: give "
-                             "payload_std too")
+        elif payload_mean != 0.0 or self.sigma_payload > 0.0:
+            name, value = (("payload_mean", payload_mean) if payload_mean != 0.0
+                           else ("sigma_payload", sigma_payload))
+            raise ValueError(f"{name} = {value} needs a mass state: give payload_std too")
         self.kf.P = np.diag(np.concatenate(prior) ** 2)
         self.kf.R = np.eye(N) * self.sigma_q**2
         self.kf.Q = self._process_noise()

@@ -42,6 +42,8 @@ def test_the_vector_fast_paths_refuse_nan_and_inf_and_accept_huge_finite_values(
             as_bounded_vector(bad, "x", 7)
     with pytest.raises(ValueError, match=r"x\[2\] = 2.0000  is outside \[-1.0000, 1.0000\]"):
         as_bounded_vector(np.r_[0.0, 0.0, 2.0, np.zeros(4)], "x", 7, bound=1.0)
+    with pytest.raises(ValueError, match=r"x\[0\] = 9e\+307  is outside \[-1.0000, 1.0000\]"):
+        as_bounded_vector(np.r_[9e307, np.zeros(6)], "x", 7, bound=1.0)   # not 308 digits
     x = np.linspace(-1.0, 1.0, 7)
     assert as_bounded_vector(x, "x", 7, bound=1.0) is x          # the bound is inclusive
 

@@ -94,7 +94,8 @@ def test_same_seed_same_bits_in_two_processes():
                 for xy in ((0.5, -0.2), task.GOAL_XY))
         path = planning.rrt_connect(a, b, checker.is_free, rng=4, max_iterations=5000)
         out["rrt_connect"] = digest(*path, *planning.shortcut(path, checker.is_free, rng=4))
-    # Short descents from a far guess: the answer comes from the seeded restarts.
+    # Short descents from a far guess (the same answer with max_restarts=0: no seeded
+    # restart is reached since the closed form came in).
     T = kinematics.fk(robot.Q_READY + 0.4)
     out["ik"] = digest(kinematics.ik(T, kinematics.Q_MIDDLE - 0.9, rng=7, max_iterations=30))
     with PandaSim(seed=5, joint_noise_std=1e-3) as sim, PandaModel() as model:

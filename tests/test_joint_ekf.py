@@ -172,6 +172,8 @@ def test_mass_estimate_stays_physical(model):
         JointEKF(1e-3, SIGMA_Q, model=model, payload_std=1.0, payload_mean=-0.5)
     with pytest.raises(ValueError, match="payload_mean = 1.0 needs a mass state"):
         JointEKF(1e-3, SIGMA_Q, model=model, payload_mean=1.0)
+    with pytest.raises(ValueError, match="sigma_payload = 0.3 needs a mass state"):
+        JointEKF(1e-3, SIGMA_Q, model=model, sigma_payload=0.3)     # (was ignored)
 
 
 def test_reset_payload_restarts_the_mass_state_alone(model):
