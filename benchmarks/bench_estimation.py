@@ -211,6 +211,8 @@ def main() -> None:
                       f"{result['readings_refused']} readings; q {result['q_below_raw']:.1f}x "
                       f"below raw, dq {result['dq_below_finite_differences']:.0f}x below "
                       "finite differences")
+                print(f"  {'':48s} each joint's NEES of (q_i, dq_i), 2 if consistent: "
+                      + " ".join(f"{x:.2f}" for x in result["joint_nees"]))
         print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
               f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
               "missing disturbance state cost")

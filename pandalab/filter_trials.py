@@ -52,6 +52,10 @@ class FilterTrial:
         \\hat q, \\dot q - \\hat{\\dot q}]`, with :math:`P`'s leading (14, 14) block.
     nis : ndarray, shape (K,)
         The reading's NIS before the update (``mahalanobis2``).
+    joint_nees : ndarray, shape (K, 7)
+        Each joint's own NEES, that of :math:`(q_i - \\hat q_i, \\dot q_i - \\hat{\\dot
+        q}_i)` with its (2, 2) block of :math:`P`: 2 on average for a consistent
+        filter; it says which joints a wrong :math:`Q` misjudges.
     error : ndarray, shape (K, 14)
         :math:`e` [rad, rad/s].
     reading_error, finite_difference_error : ndarray, shape (K, 7)
@@ -66,6 +70,7 @@ class FilterTrial:
 
     nees: np.ndarray
     nis: np.ndarray
+    joint_nees: np.ndarray
     error: np.ndarray
     reading_error: np.ndarray
     finite_difference_error: np.ndarray
@@ -100,7 +105,8 @@ def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model,
     sigma_q = as_float_in(sigma_q, "sigma_q", 0.0, 0.01, "rad", open_lower=True)
     as_positive(payload, "payload", robot.RATED_PAYLOAD_KG, allow_zero=True)
     rng = np.random.default_rng(10_000 + seed)
-    rows: dict[str, list] = {k: [] for k in ("nees", "nis", "error", "z", "q", "dq", "mass")}
+    rows: dict[str, list] = {k: [] for k in ("nees", "nis", "joint_nees", "error", "z", "q",
+                                             "dq", "mass")}
     with PandaSim(seed=seed, joint_noise_std=sigma_q) as sim:
         if payload > 0:      # (an empty hand as the simulator builds it)
             sim.set_payload(payload)
@@ -112,7 +118,9 @@ def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model,
             joint_filter.update(z)
             q_hat, dq_hat = joint_filter.q, joint_filter.dq
             error = np.r_[sim.q - q_hat, sim.dq - dq_hat]
-            rows["nees"].append(consistency.normalised_error(error, joint_filter.P[:14, :14]))
+            P = joint_filter.P
+            rows["nees"].append(consistency.normalised_error(error, P[:14, :14]))
+            rows["joint_nees"].append(_joint_nees(error, P))
             for key, value in (("error", error), ("z", z), ("q", sim.q), ("dq", sim.dq)):
                 rows[key].append(value)
             if with_mass:
@@ -124,10 +132,18 @@ def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model,
     z, q = np.array(rows["z"]), np.array(rows["q"])
     finite_difference = np.diff(np.vstack([q[:1], z]), axis=0) / sim.dt
     mass = np.array(rows["mass"]) if with_mass else None
-    return FilterTrial(np.array(rows["nees"]), np.array(rows["nis"]), np.array(rows["error"]),
+    return FilterTrial(np.array(rows["nees"]), np.array(rows["nis"]),
+                       np.array(rows["joint_nees"]), np.array(rows["error"]),
                        z - q, finite_difference - np.array(rows["dq"]),
                        None if mass is None else mass[:, 0],
                        None if mass is None else mass[:, 1], joint_filter.rejected)
+
+
+def _joint_nees(error: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Each joint's NEES with the inverse of its (2, 2) block, in closed form."""
+    e_q, e_dq, idx = error[:N], error[N:], np.arange(N)
+    a, b, c = P[idx, idx], P[idx, idx + N], P[idx + N, idx + N]
+    return (c * e_q**2 - 2 * b * e_q * e_dq + a * e_dq**2) / (a * c - b**2)
 
 
 def hold(sim: PandaSim, joint_filter, model, q_d: np.ndarray, steps: int) -> None:
@@ -148,7 +164,9 @@ def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> di
     (``band_low``, ``band_high``); the same fraction for the NIS; the readings the
     gate refused; and, after the first ``skip`` periods, how many times lower the
     estimate's RMS errors are than the readings' (``q_below_raw``) and than their
-    finite differences' (``dq_below_finite_differences``).
+    finite differences' (``dq_below_finite_differences``); and each joint's NEES
+    averaged over the runs and those periods (``joint_nees``, a list of 7; 2 each for a
+    consistent filter).
     """
     runs = len(trials)
     nees, nis = (consistency.window_means(np.mean([getattr(t, k) for t in trials], axis=0),
@@ -164,7 +182,8 @@ def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> di
                 nis, consistency.chi2_band(N, runs)),
             "readings_refused": int(sum(t.rejected for t in trials)),
             "q_below_raw": _rms(reading) / _rms(error[:, :N]),
-            "dq_below_finite_differences": _rms(finite_difference) / _rms(error[:, N:])}
+            "dq_below_finite_differences": _rms(finite_difference) / _rms(error[:, N:]),
+            "joint_nees": np.mean([t.joint_nees[skip:] for t in trials], axis=(0, 1)).tolist()}
 
 
 def _rms(x: np.ndarray) -> float:

@@ -4,7 +4,7 @@ derivatives are right, and the filter that runs in the loop is consistent."""
 import numpy as np
 import pytest
 
-from pandalab import control, filter_trials, robot
+from pandalab import consistency, control, filter_trials, robot
 from pandalab.dynamics import PandaModel
 from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
 from pandalab.sim import PandaSim
@@ -96,6 +96,17 @@ def test_the_filter_in_the_loop_is_consistent_with_the_true_model(model):
     assert figures["nis_fraction_inside"] >= 0.9
     assert figures["readings_refused"] == 0
     assert figures["q_below_raw"] >= 5 and figures["dq_below_finite_differences"] >= 10
+    # each joint's own (q_i, dq_i) NEES has mean 2 (8 runs x 0.5 s scatter it by ~0.5)
+    assert all(1.0 < nees < 4.0 for nees in figures["joint_nees"]), figures["joint_nees"]
+
+
+def test_a_joint_nees_is_the_nees_of_its_own_two_states():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(14, 14))
+    P, error = A @ A.T + 0.1 * np.eye(14), rng.normal(size=14)
+    blocks = [consistency.normalised_error(error[[i, 7 + i]], P[np.ix_([i, 7 + i], [i, 7 + i])])
+              for i in range(7)]
+    np.testing.assert_allclose(filter_trials._joint_nees(error, P), blocks, rtol=1e-9)
 
 
 def test_a_trial_records_the_readings_errors_as_the_noise_predicts(model):
