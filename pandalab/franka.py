@@ -131,11 +131,7 @@ def fr3_limits() -> robot.JointLimits:
     >>> print(lim.q_min[5], lim.q_max[5], lim.tau_max[0])
     0.5445 4.5169 87.0
     """
-    rows = robot._read_csv("fr3_limits.csv")
-    cols = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "joint"}
-    for arr in cols.values():
-        arr.setflags(write=False)
-    return robot.JointLimits(**cols)
+    return robot._read_joint_limits("fr3_limits.csv")
 
 
 def _as_thresholds(x, name: str, n: int) -> tuple[float, ...]:

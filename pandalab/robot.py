@@ -117,7 +117,13 @@ class FrictionParameters:
 @functools.cache
 def joint_limits() -> JointLimits:
     """The Panda's joint limits from ``panda_limits.csv``."""
-    rows = _read_csv("panda_limits.csv")
+    return _read_joint_limits("panda_limits.csv")
+
+
+def _read_joint_limits(name: str) -> JointLimits:
+    """The :class:`JointLimits` in the package's data file ``name`` (one row per
+    joint, a column per field), read-only."""
+    rows = _read_csv(name)
     cols = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "joint"}
     for arr in cols.values():
         arr.setflags(write=False)
