@@ -99,6 +99,10 @@ PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "r
 """The phases of a pick and place, in order."""
 
 
+PAYLOAD_LAWS = ("point mass", "rigid")
+"""The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
+
+
 @dataclass(frozen=True)
 class TaskOptions:
     r"""How :func:`pick_and_place` runs; every field has the demonstration's default.
@@ -113,6 +117,13 @@ class TaskOptions:
         Adapt the mass estimate (False: the payload-free model throughout).
     adaptation_gain : float
         :math:`\gamma` of the adaptive law: faster against noisier.
+    payload_law : {"point mass", "rigid"}
+        What the adaptive law assumes the object is: a point mass at the grasp
+        point (:class:`~pandalab.control.AdaptiveController`), or a rigid body
+        whose mass and first moment it adapts, so that a box gripped off its
+        centre is not read as a wrong mass
+        (:class:`~pandalab.control.RigidPayloadController`, the first moment's
+        gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
     friction_compensation : bool, optional
@@ -149,6 +160,7 @@ class TaskOptions:
     model: str = "learned"
     adaptive: bool = True
     adaptation_gain: float = 5.0
+    payload_law: str = "point mass"
     friction: str = "dry"
     friction_compensation: bool | None = None
     joint_noise_std: float = 1e-3
@@ -172,6 +184,7 @@ class TaskOptions:
         as_choice(self.model, "model", ("learned", "true"))
         as_choice(self.friction, "friction", ("dry", "none"))
         as_choice(self.joint_filter, "joint_filter", ("kalman", "ekf"))
+        as_choice(self.payload_law, "payload_law", PAYLOAD_LAWS)
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
@@ -183,6 +196,17 @@ class TaskOptions:
                 self.planning_attempts, int) or not 1 <= self.planning_attempts <= 20:
             raise ValueError(f"planning_attempts = {self.planning_attempts!r} must be an "
                              "integer in [1, 20]")
+
+
+def _adaptive_law(options: TaskOptions, model, dt: float) -> control.AdaptiveController:
+    """The task's adaptive controller, adaptation off until the grasp."""
+    common = {"m_max": 2 * options.rated_payload, "adapt": False, "rest_speed": 0.01,
+              "coulomb": robot.coulomb_friction_levels() if _compensates(options) else None}
+    if options.payload_law == "point mass":
+        return control.AdaptiveController(model, dt, gamma=options.adaptation_gain, **common)
+    first_moment = control.RIGID_PAYLOAD_GAINS["h"]
+    return control.RigidPayloadController(
+        model, dt, gamma=[options.adaptation_gain] + 3 * [first_moment], **common)
 
 
 def _compensates(options: TaskOptions) -> bool:
@@ -373,10 +397,7 @@ class _PickAndPlace:
         self.true_centre = self.sim.object_pose(self.box)[0]
         # The robot's software from here on: its models, filters and map.
         self.model = _arm_model(options.model, options.joint_filter)
-        self.controller = control.AdaptiveController(
-            self.model, self.sim.dt, gamma=options.adaptation_gain, m_max=2 * options.rated_payload,
-            adapt=False, rest_speed=0.01,
-            coulomb=robot.coulomb_friction_levels() if _compensates(options) else None)
+        self.controller = _adaptive_law(options, self.model, self.sim.dt)
         self.joint_filter = _joint_filter(options, self.model, self.controller.coulomb,
                                           self.sim.dt, loop.first_reading(self.sim).q)
         self.checker = collision.CollisionChecker()

@@ -55,6 +55,20 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
         task.transfer_clearance(ended_early)
 
 
+def test_the_rigid_law_weighs_a_light_box_the_point_mass_law_misreads():
+    """At 0.1 kg the hand's few mN m of moment weigh as much as the box. A point mass
+    cannot produce a moment about the grasp point, so the point-mass law reads it as
+    mass; the rigid law explains it with the first moment (bench_task, run 16 of the
+    0.1 kg sweep: +16 % against -0.3 % here)."""
+    xy, mass = (0.5726, -0.2028), 0.1
+    errors = {}
+    for law in task.PAYLOAD_LAWS:
+        result = task.pick_and_place(xy, mass, seed=16, payload_law=law)
+        assert result.success, result.reason
+        errors[law] = abs(result.mass_estimate_kg - mass) / mass
+    assert errors["point mass"] > 0.08 and errors["rigid"] < 0.05
+
+
 def test_the_path_goes_around_the_wall():
     """The straight joint-space path from the grasp to the goal runs into the wall."""
     with planning.CollisionChecker() as checker:
@@ -108,6 +122,8 @@ def test_a_planning_failure_is_retried_then_reported(monkeypatch):
     (((0.5, -0.2), 1.0), {"seed": -3}, "seed must be a non-negative integer"),
     (((0.5, -0.2), 1.0), {"speeed": 0.5}, "unknown option.*speeed.*valid options are"),
     (((0.5, -0.2), 1.0), {"model": "perfect"}, "model = 'perfect' is not one of"),
+    (((0.5, -0.2), 1.0), {"payload_law": "sphere"},
+     "payload_law = 'sphere' is not one of 'point mass', 'rigid'"),
     (((0.5, -0.2), 1.0), {"speed": 2.0}, r"speed = 2.0 is outside \(0, 1.0\]"),
 ])
 def test_bad_input_is_refused_before_anything_runs(args, kwargs, match):
