@@ -516,6 +516,11 @@ class _PickAndPlace:
         self.mass_estimate = self.controller.m_average
         self.controller.m_hat = self.mass_estimate
         self.controller.adapt = False
+        if isinstance(self.controller, control.RigidPayloadController):
+            # The first moment's torque balances the box's weight about the grasp
+            # point only while the box hangs; once the table carries it, that torque
+            # would tip the box in the fingers as it lands: set it down as a point mass.
+            self.controller.theta_hat[1:] = 0.0
         self._enter("place")
         self.skills.straight(poses.place)
         self.skills.hold(0.2)

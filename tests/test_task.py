@@ -65,6 +65,7 @@ def test_the_rigid_law_weighs_a_light_box_the_point_mass_law_misreads():
     for law in task.PAYLOAD_LAWS:
         result = task.pick_and_place(xy, mass, seed=16, payload_law=law)
         assert result.success, result.reason
+        assert result.placement_error_m < 0.005
         errors[law] = abs(result.mass_estimate_kg - mass) / mass
     assert errors["point mass"] > 0.08 and errors["rigid"] < 0.05
 
