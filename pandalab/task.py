@@ -123,7 +123,8 @@ class TaskOptions:
         whose mass and first moment it adapts, so that a box gripped off its
         centre is not read as a wrong mass
         (:class:`~pandalab.control.RigidPayloadController`, the first moment's
-        gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`).
+        gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the box is set down
+        with the mass alone).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
     friction_compensation : bool, optional
