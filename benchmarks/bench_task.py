@@ -6,16 +6,16 @@ estimate within 5 % of the truth at the goal; one pick and place (~15 s
 simulated) in <= 10 s of wall time, camera included.
 
 Each configuration runs the same seeded runs, so the columns compare like with
-like: the default pipeline (adaptive law on the learned arm model) beside the
-true arm model, the rigid-payload law (the mass and its centre, on the learned
-model) and, as the peer a roboticist would start from, the same pipeline without
-adaptation (the payload-free model throughout).
+like: the default pipeline (the adaptive law of a rigid payload, its mass and
+centre of mass, on the learned arm model) beside the true arm model, the
+point-mass law (the mass alone) and, as the peer a roboticist would start from,
+the same pipeline without adaptation (the payload-free model throughout).
 
 Targets (issue "The proofs cover the loop that runs ..."): with the learned
 model, the mass estimate within 2 % in every run over 0.1-3 kg, and within 5 % in
 >= 19 of 20 runs at 0.1 kg.
 
-    python benchmarks/bench_task.py [--runs 20] [--configs learned true rigid fixed] [--mass KG]
+    python benchmarks/bench_task.py [--runs 20] [--configs learned true point fixed] [--mass KG]
 
 ``--mass`` puts every run's box at one mass (the positions and seeds stay): at
 0.1 kg the estimate's few grams of error weigh most.
@@ -51,7 +51,7 @@ from pandalab import collision, loop, task
 CONFIGS = {
     "learned": {},                                   # the demonstration's defaults
     "true": {"model": "true"},
-    "rigid": {"payload_law": "rigid"},               # mass and centre of mass
+    "point": {"payload_law": "point mass"},          # the mass alone
     "fixed": {"adaptive": False},
 }
 
@@ -212,7 +212,7 @@ def main() -> None:
         record(name, figures,
                options=vars(args), peers={
                    "true": "the same pipeline on the true arm model",
-                   "rigid": "the same pipeline adapting the mass and its centre of mass",
+                   "point": "the same pipeline adapting a point mass at the grasp point",
                    "fixed": "the same pipeline without adaptation (payload-free model)"})
 
 

@@ -99,7 +99,7 @@ PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "r
 """The phases of a pick and place, in order."""
 
 
-PAYLOAD_LAWS = ("point mass", "rigid")
+PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
 
 
@@ -117,14 +117,14 @@ class TaskOptions:
         Adapt the mass estimate (False: the payload-free model throughout).
     adaptation_gain : float
         :math:`\gamma` of the adaptive law: faster against noisier.
-    payload_law : {"point mass", "rigid"}
-        What the adaptive law assumes the object is: a point mass at the grasp
-        point (:class:`~pandalab.control.AdaptiveController`), or a rigid body
-        whose mass and first moment it adapts, so that a box gripped off its
-        centre is not read as a wrong mass
+    payload_law : {"rigid", "point mass"}
+        What the adaptive law assumes the object is: a rigid body whose mass and
+        first moment it adapts, so that a moment at the hand (a box gripped off
+        its centre) is not read as a wrong mass
         (:class:`~pandalab.control.RigidPayloadController`, the first moment's
         gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the box is set down
-        with the mass alone).
+        with the mass alone), or a point mass at the grasp point
+        (:class:`~pandalab.control.AdaptiveController`).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
     friction_compensation : bool, optional
@@ -161,7 +161,7 @@ class TaskOptions:
     model: str = "learned"
     adaptive: bool = True
     adaptation_gain: float = 5.0
-    payload_law: str = "point mass"
+    payload_law: str = "rigid"
     friction: str = "dry"
     friction_compensation: bool | None = None
     joint_noise_std: float = 1e-3

@@ -124,7 +124,7 @@ def test_a_planning_failure_is_retried_then_reported(monkeypatch):
     (((0.5, -0.2), 1.0), {"speeed": 0.5}, "unknown option.*speeed.*valid options are"),
     (((0.5, -0.2), 1.0), {"model": "perfect"}, "model = 'perfect' is not one of"),
     (((0.5, -0.2), 1.0), {"payload_law": "sphere"},
-     "payload_law = 'sphere' is not one of 'point mass', 'rigid'"),
+     "payload_law = 'sphere' is not one of 'rigid', 'point mass'"),
     (((0.5, -0.2), 1.0), {"speed": 2.0}, r"speed = 2.0 is outside \(0, 1.0\]"),
 ])
 def test_bad_input_is_refused_before_anything_runs(args, kwargs, match):
