@@ -39,17 +39,26 @@ from pandalab.symbolic import TwoLinkBullet
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run_python(*parts: str) -> subprocess.Popen:
-    """A fresh interpreter running the parts of a script (each dedented on its own)."""
+def _run_python(*parts: str, stack_dump_after: float | None = None) -> subprocess.Popen:
+    """A fresh interpreter running the parts of a script (each dedented on its own).
+
+    With ``stack_dump_after`` [s], a script still running then prints every thread's
+    stack to its stderr and exits, so that a hang fails with where it hung. Its
+    OpenBLAS runs on one thread: the test workers already use every core, and
+    BLAS threads on top of them would only compete for the cores.
+    """
     code = "\n".join(textwrap.dedent(part) for part in parts)
+    if stack_dump_after is not None:
+        code = ("import faulthandler\n"
+                f"faulthandler.dump_traceback_later({stack_dump_after}, exit=True)\n" + code)
     return subprocess.Popen([sys.executable, "-c", code],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT)
+                            cwd=ROOT, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
 
 
 def _twice(*parts: str, timeout: float = 900) -> tuple[dict, dict]:
     """Run a script in two fresh processes at once; each prints one JSON dict last."""
-    procs = [_run_python(*parts) for _ in range(2)]
+    procs = [_run_python(*parts, stack_dump_after=timeout - 60) for _ in range(2)]
     outs = []
     for proc in procs:
         out, err = proc.communicate(timeout=timeout)
