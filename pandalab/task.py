@@ -210,6 +210,26 @@ def _adaptive_law(options: TaskOptions, model, dt: float) -> control.AdaptiveCon
         model, dt, gamma=[options.adaptation_gain] + 3 * [first_moment], **common)
 
 
+@contextmanager
+def _mass_alone(controller: control.AdaptiveController) -> Iterator[None]:
+    """Adapt only the mass for a while (a rigid law's other gains held at zero).
+
+    The lift is short, and the rated-payload check reads its last estimate: the
+    first moment, slow by design, would take part of the box's torque there and
+    leave the mass low (6 % at 1 kg), enough to carry a box above the rating.
+    """
+    gains = getattr(controller, "Gamma", None)
+    if gains is None:
+        yield
+        return
+    kept = gains.copy()
+    gains[1:] = 0.0
+    try:
+        yield
+    finally:
+        gains[:] = kept
+
+
 def _compensates(options: TaskOptions) -> bool:
     """Whether the controller feeds the identified Coulomb friction forward."""
     if options.friction_compensation is None:
@@ -486,8 +506,9 @@ class _PickAndPlace:
         self.skills.grasp(OBJECT_SIZE[1])
         self.controller.adapt = self.options.adaptive
         self._enter("lift")
-        self.skills.straight(poses.pre_grasp)
-        self.skills.hold(0.2)
+        with _mass_alone(self.controller):
+            self.skills.straight(poses.pre_grasp)
+            self.skills.hold(0.2)
         self.mass_estimate = self.controller.m_hat
         if self.mass_estimate > self.options.rated_payload:
             self._put_back(poses.grasp)

@@ -90,6 +90,15 @@ def test_an_object_above_the_rated_payload_is_put_back():
     assert result.log.fingers[-1] > task.OBJECT_SIZE[1] / 2      # the hand let go
 
 
+def test_a_box_just_above_the_rated_payload_is_refused():
+    """3.2 kg on the default pipeline. The check reads the estimate at the end of the
+    lift, where the rigid law adapts the mass alone: with the first moment adapting
+    too, the mass was 6 % low there and this box was carried."""
+    result = task.pick_and_place((0.5, -0.2), 3.2, seed=0)
+    assert not result.success and "too heavy" in result.reason
+    assert abs(result.mass_estimate_kg - 3.2) < 0.05 * 3.2
+
+
 def test_a_slippery_object_is_reported_lost():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true", object_friction=0.1)
     assert not result.success
