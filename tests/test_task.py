@@ -59,7 +59,7 @@ def test_the_rigid_law_weighs_a_light_box_the_point_mass_law_misreads():
     """At 0.1 kg the hand's few mN m of moment weigh as much as the box. A point mass
     cannot produce a moment about the grasp point, so the point-mass law reads it as
     mass; the rigid law explains it with the first moment (bench_task, run 16 of the
-    0.1 kg sweep: +16 % against -0.3 % here)."""
+    0.1 kg sweep: +16.1 % against +1.3 %)."""
     xy, mass = (0.5726, -0.2028), 0.1
     errors = {}
     for law in task.PAYLOAD_LAWS:
