@@ -122,8 +122,9 @@ class TaskOptions:
         first moment it adapts, so that a moment at the hand (a box gripped off
         its centre) is not read as a wrong mass
         (:class:`~pandalab.control.RigidPayloadController`, the first moment's
-        gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the box is set down
-        with the mass alone), or a point mass at the grasp point
+        gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the lift adapts the
+        mass alone, for the rated-payload check at its end, and the box is set
+        down with the mass alone), or a point mass at the grasp point
         (:class:`~pandalab.control.AdaptiveController`).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
@@ -218,16 +219,15 @@ def _mass_alone(controller: control.AdaptiveController) -> Iterator[None]:
     first moment, slow by design, would take part of the box's torque there and
     leave the mass low (6 % at 1 kg), enough to carry a box above the rating.
     """
-    gains = getattr(controller, "Gamma", None)
-    if gains is None:
+    if not isinstance(controller, control.RigidPayloadController):
         yield
         return
-    kept = gains.copy()
-    gains[1:] = 0.0
+    kept = controller.Gamma.copy()
+    controller.Gamma[1:] = 0.0
     try:
         yield
     finally:
-        gains[:] = kept
+        controller.Gamma = kept
 
 
 def _compensates(options: TaskOptions) -> bool:
