@@ -48,6 +48,7 @@ BUILD := $(BOOK)/_build
 # (Not under book/_build: nbmake skips every path that contains "_build".)
 TEST_SRC := .cache/book-test
 TEST_HTML := $(TEST_SRC)/_build/html
+REAL_TIME_NOTEBOOK := integration/real-arm.ipynb
 
 # MathJax 3 from the npm registry, served from the book itself (no CDN).
 MATHJAX_VERSION := 3.2.2
@@ -188,7 +189,12 @@ notebooks: $(STAMP) $(MATHJAX) $(FRANKA_SIM)
 	@mkdir -p $(TEST_SRC)
 	tar -C $(BOOK) --exclude=./_build --exclude='./_extra/replays/*' --exclude='.ipynb_checkpoints' -cf - . | tar -C $(TEST_SRC) -xf -
 	@mkdir -p $(TEST_SRC)/_extra/replays
-	$(BIN)/pytest --nbmake --overwrite --nbmake-timeout=600 -n $(JOBS) -p no:cacheprovider $(TEST_SRC)
+	$(BIN)/pytest --nbmake --overwrite --nbmake-timeout=600 -n $(JOBS) -p no:cacheprovider \
+	  --ignore=$(TEST_SRC)/$(REAL_TIME_NOTEBOOK) $(TEST_SRC)
+	@# Its FR3 protocol simulator runs libfranka's 1 kHz loop over UDP: the tracking figures
+	@# the page compares shifted when another notebook shared the cores (CI), so it runs alone.
+	$(BIN)/pytest --nbmake --overwrite --nbmake-timeout=600 -p no:cacheprovider \
+	  $(TEST_SRC)/$(REAL_TIME_NOTEBOOK)
 
 # Builds the HTML from the notebooks that `notebooks` executed, with execution
 # off, failing on any warning (a notebook error already failed `notebooks`).
