@@ -13,7 +13,9 @@ the same pipeline without adaptation (the payload-free model throughout).
 
 Targets (issue "The proofs cover the loop that runs ..."): with the learned
 model, the mass estimate within 2 % in every run over 0.1-3 kg, and within 5 % in
->= 19 of 20 runs at 0.1 kg.
+>= 19 of 20 runs at 0.1 kg. Two estimates are printed: the adaptive law's (its
+mean over the carry, ``mass_estimate_kg``) and the tare of the joint torque
+sensors after the lift (``weighed_mass_kg``, :mod:`pandalab.weighing`).
 
     python benchmarks/bench_task.py [--runs 20] [--configs learned true point fixed] [--mass KG]
 
@@ -81,12 +83,14 @@ def run_config(name: str, runs) -> list[dict]:
                      "placement_mm": 1e3 * result.placement_error_m,
                      "mass_estimate": result.mass_estimate_kg,
                      "mass_error_pct": 100 * (result.mass_estimate_kg - mass) / mass,
+                     "weighed_error_pct": (float("nan") if result.weighed_mass_kg is None
+                                           else 100 * (result.weighed_mass_kg - mass) / mass),
                      "sim_s": result.sim_time_s, "wall_s": wall,
                      "transfer_clearance_mm": 1e3 * clearance})
         r = rows[-1]
         print(f"  {name:8s} seed {seed:2d} m {mass:4.2f} kg: "
               f"{'ok  ' if r['success'] else 'FAIL'} {r['placement_mm']:6.1f} mm, "
-              f"mass {r['mass_error_pct']:+6.1f} %, "
+              f"mass {r['mass_error_pct']:+6.1f} % (weighed {r['weighed_error_pct']:+5.1f} %), "
               f"clearance {r['transfer_clearance_mm']:4.1f} mm, "
               f"{r['sim_s']:4.1f} s sim in {r['wall_s']:4.1f} s"
               + ("" if r["success"] else f"  ({r['reason']})"), flush=True)
@@ -96,6 +100,7 @@ def run_config(name: str, runs) -> list[dict]:
 def summarise(rows: list[dict]) -> dict:
     ok = [r for r in rows if r["success"]]
     err = np.abs([r["mass_error_pct"] for r in ok]) if ok else np.array([np.inf])
+    weighed = np.abs([r["weighed_error_pct"] for r in ok]) if ok else np.array([np.inf])
     return {"runs": len(rows), "success_pct": 100 * len(ok) / len(rows),
             "placement_median_mm": float(np.median([r["placement_mm"] for r in ok]))
             if ok else float("inf"),
@@ -103,6 +108,10 @@ def summarise(rows: list[dict]) -> dict:
             "mass_error_median_pct": float(np.median(err)),
             "mass_within_5pct": float(np.mean(err <= 5.0) * 100),
             "mass_error_max_pct": float(err.max()),
+            "weighed_error_median_pct": float(np.median(weighed)),
+            "weighed_within_5pct": float(np.mean(weighed <= 5.0) * 100),
+            "weighed_within_2pct": float(np.mean(weighed <= 2.0) * 100),
+            "weighed_error_max_pct": float(weighed.max()),
             "transfer_clearance_min_mm": float(np.nanmin([r["transfer_clearance_mm"]
                                                           for r in rows])),
             "wall_median_s": float(np.median([r["wall_s"] for r in rows])),
@@ -190,11 +199,14 @@ def main() -> None:
         rows += config_rows
         summary[name] = summarise(config_rows)
     print(f"\n{'config':8s} {'success':>8s} {'place med':>10s} {'max':>7s} {'|dm| med':>9s} "
-          f"{'<=5%':>6s} {'|dm| max':>9s} {'clear min':>10s} {'wall med':>9s} {'sim med':>8s}")
+          f"{'<=5%':>6s} {'|dm| max':>9s} {'weighed:':>9s} {'<=5%':>5s} {'<=2%':>5s} "
+          f"{'max':>6s} {'clear min':>10s} {'wall med':>9s} {'sim med':>8s}")
     for name, s in summary.items():
         print(f"{name:8s} {s['success_pct']:7.0f}% {s['placement_median_mm']:8.1f}mm "
               f"{s['placement_max_mm']:5.1f}mm {s['mass_error_median_pct']:8.1f}% "
               f"{s['mass_within_5pct']:5.0f}% {s['mass_error_max_pct']:8.1f}% "
+              f"{'':9s} {s['weighed_within_5pct']:4.0f}% {s['weighed_within_2pct']:4.0f}% "
+              f"{s['weighed_error_max_pct']:5.1f}% "
               f"{s['transfer_clearance_min_mm']:8.1f}mm "
               f"{s['wall_median_s']:8.1f}s {s['sim_median_s']:7.1f}s")
     print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s, "

@@ -199,6 +199,9 @@ class RunLog:
         The Lyapunov function, when a truth model was given.
     recorded : ndarray, shape (K, d) or None
         What ``record`` returned each period.
+    tau_J : ndarray, shape (K, 7) or None
+        The joint torque sensors' readings after each period's step
+        (:meth:`pandalab.sim.PandaSim.read_torques`), when asked for.
     stopped : str or None
         Why the run stopped before its end (``max_error`` exceeded), else None.
     """
@@ -215,6 +218,7 @@ class RunLog:
     V: np.ndarray | None = field(default=None)
     recorded: np.ndarray | None = field(default=None)
     stopped: str | None = field(default=None)
+    tau_J: np.ndarray | None = field(default=None)
 
     def tracking_rms(self) -> float:
         """RMS over time and joints of the true tracking error :math:`q - q_d` [rad]."""
@@ -233,7 +237,7 @@ class RunLog:
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
         truth=None, true_mass: float = 0.0,
         record: Callable[[], np.ndarray] | None = None,
-        max_error: float | None = None) -> RunLog:
+        max_error: float | None = None, torque_sensors: bool = False) -> RunLog:
     """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
 
     Each period: read the joints (noisy, as configured in ``sim``), pass the
@@ -268,6 +272,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         ``stopped``, with the time on the simulator's clock ``sim.t`` and into
         this run): a controller that has lost the reference should not drive
         the arm on.
+    torque_sensors : bool
+        Keep the joint torque sensors' readings in ``RunLog.tau_J``.
 
     Returns
     -------
@@ -283,6 +289,7 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
     record_v = truth is not None and isinstance(controller, AdaptiveController)
     V = np.empty(steps) if record_v else None
     recorded = [] if record is not None else None
+    tau_J = np.empty((steps, N)) if torque_sensors else None
     for k in range(steps):
         reading = sim.read_joints()
         if reading is None and joint_filter is None and software.q is None:
@@ -292,8 +299,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
                                                        getattr(sim, "t", None))
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
-                                     log["dq_est"], log["tau"], m_hat, V, _stack(recorded)),
-                              k, stopped)
+                                     log["dq_est"], log["tau"], m_hat, V, _stack(recorded),
+                                     tau_J=tau_J), k, stopped)
         log["q"][k], log["dq"][k] = sim.q, sim.dq
         if record is not None:
             recorded.append(record())
@@ -304,8 +311,10 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         m_hat[k] = getattr(controller, "m_hat", 0.0)
         log["q_est"][k], log["dq_est"][k], log["tau"][k] = q, dq, tau
         sim.step(tau)
+        if tau_J is not None:
+            tau_J[k] = sim.read_torques()
     return RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"], log["dq_est"], log["tau"],
-                  m_hat, V, _stack(recorded))
+                  m_hat, V, _stack(recorded), tau_J=tau_J)
 
 
 def _stack(recorded: list | None) -> np.ndarray | None:
@@ -319,4 +328,5 @@ def _truncated(log: RunLog, k: int, stopped: str) -> RunLog:
     rows = {name: getattr(log, name)[:k] for name in
             ("t", "q", "dq", "q_d", "dq_d", "q_est", "dq_est", "tau", "m_hat")}
     return RunLog(**rows, V=None if log.V is None else log.V[:k],
-                  recorded=None if log.recorded is None else log.recorded[:k], stopped=stopped)
+                  recorded=None if log.recorded is None else log.recorded[:k], stopped=stopped,
+                  tau_J=None if log.tau_J is None else log.tau_J[:k])

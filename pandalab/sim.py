@@ -245,6 +245,9 @@ class PandaSim(OwnsClient):
         Standard deviation of the joint position readings [rad].
     velocity_noise_std : float
         Standard deviation of the joint velocity readings [rad/s].
+    torque_noise_std : float
+        Standard deviation of the joint torque sensors' readings [N m]
+        (:meth:`read_torques`), drawn from their own stream of ``seed``.
     camera : CameraConfig
         The eye-in-hand camera.
     table : bool
@@ -267,7 +270,8 @@ class PandaSim(OwnsClient):
     def __init__(self, gui: bool = False, dt: float = 1e-3,
                  friction: str | JointFriction | None = None, seed: int | None = None,
                  joint_noise_std: float = 0.0, velocity_noise_std: float = 0.0,
-                 camera: CameraConfig | None = None, table: bool = True,
+                 torque_noise_std: float = 0.0, camera: CameraConfig | None = None,
+                 table: bool = True,
                  solver_iterations: int = 50, faults: Faults | None = None):
         self.dt = as_positive(dt, "dt", upper=0.01)
         self.friction = as_friction(friction)
@@ -278,8 +282,11 @@ class PandaSim(OwnsClient):
         self.faults = faults or Faults()
         if not isinstance(self.faults, Faults):
             raise ValueError(f"faults must be a pandalab.sim.Faults, got {type(faults).__name__}")
+        self.torque_noise_std = as_positive(torque_noise_std, "torque_noise_std", 10.0, True)
         self.fault_log = FaultLog()
         self.rng = np.random.default_rng(None if seed is None else as_seed(seed))
+        # Its own stream, so that reading the torques leaves the other noise as it was.
+        self._torque_rng = np.random.default_rng(None if seed is None else (seed, 1))
         solver_iterations = as_int_in(solver_iterations, "solver_iterations", 1,
                                       MAX_SOLVER_ITERATIONS)
         if camera is not None and not isinstance(camera, CameraConfig):
@@ -291,6 +298,7 @@ class PandaSim(OwnsClient):
         self._bodies: set[int] = set()     # every id object_pose accepts
         self.t = 0.0
         self.tau_commanded = np.zeros(robot.N_JOINTS)
+        self._tau_applied = np.zeros(robot.N_JOINTS)
         self.payload_mass = 0.0
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self._configure_engine(solver_iterations)
@@ -368,6 +376,7 @@ class PandaSim(OwnsClient):
         self._finger_force = GRASP_FORCE / 2
         self._drive_fingers()
         self.tau_commanded = np.zeros(7)
+        self._tau_applied = np.zeros(7)
         self._state = None
 
     def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -376,6 +385,25 @@ class PandaSim(OwnsClient):
             states = p.getJointStates(self.body, ARM_JOINTS, physicsClientId=c)
             self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
         return self._state
+
+    def read_torques(self) -> np.ndarray:
+        r"""The joint torque sensors [N m], shape (7,): the torque each joint passed
+        to its link in the last step, plus seeded Gaussian noise (``torque_noise_std``).
+
+        Like the Panda's (``tau_J`` in libfranka's robot state), the sensors sit
+        behind the gears, so joint friction is not in their reading: they read
+        :math:`M(q)\ddot q + C(q, \dot q)\dot q + G(q)` of the arm with what it
+        holds, and an arm at rest reads its gravity load even where stiction
+        carries part of it. (Dry friction's share is what its velocity motor
+        applied in that step.)
+        """
+        c = self.client
+        friction = np.array([s[3] for s in p.getJointStates(self.body, ARM_JOINTS,
+                                                             physicsClientId=c)])
+        if self.friction.kind != "dry":
+            friction[:] = 0.0
+        return (self._tau_applied + friction
+                + self._torque_rng.normal(0.0, self.torque_noise_std, robot.N_JOINTS))
 
     @property
     def q(self) -> np.ndarray:
@@ -435,6 +463,7 @@ class PandaSim(OwnsClient):
         applied = tau
         if self.friction.kind == "viscous":
             applied = tau - self.friction.levels * self._read_state()[1]
+        self._tau_applied = applied
         p.setJointMotorControlArray(self.body, ARM_JOINTS, p.TORQUE_CONTROL,
                                     forces=applied.tolist(), physicsClientId=c)
         p.stepSimulation(physicsClientId=c)

@@ -20,7 +20,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pandalab import collision, control, kinematics, loop, planning, robot, trajectory
+from pandalab import (
+    collision,
+    control,
+    kinematics,
+    loop,
+    planning,
+    robot,
+    trajectory,
+    weighing,
+)
 from pandalab._checks import as_count, as_float_in, as_positive
 from pandalab.errors import IKError, PlanningError, TaskAbortedError
 from pandalab.estimation import JointFilter
@@ -33,6 +42,19 @@ PAYLOAD_PRIOR = (UNKNOWN_PAYLOAD["payload_mean"], UNKNOWN_PAYLOAD["payload_std"]
 """A joint filter's prior on the mass of a just-grasped object, mean and std [kg]."""
 
 EMPTY_HAND_STD = 0.01
+"""A joint filter's uncertainty in the payload once the hand has let go [kg]."""
+
+WEIGH_SETTLE = 0.2
+"""How long :meth:`Skills.weigh` holds still before it reads the torque sensors [s]."""
+WEIGH_TIME = 0.5
+"""How long :meth:`Skills.weigh` averages the torque sensors [s]."""
+WEIGH_CORRECTIONS = 2
+"""Times :meth:`Skills.weigh` shifts its reference onto the asked configuration: under
+stiction one shift leaves about a third of the offset (1-3 mrad to 0.3 mrad in two)."""
+WEIGH_SAMPLES = 100
+"""Periods whose mean estimated configuration the shift corrects."""
+WEIGH_SPEED = 0.05
+"""Fraction of the velocity and acceleration limits of the shift."""
 """A joint filter's uncertainty in the payload once the hand has let go [kg]."""
 
 
@@ -107,6 +129,7 @@ class Skills:
         self.phase = ""
         self.log: list[tuple[str, loop.RunLog]] = []
         self.held_width: float | None = None
+        self._sensing_torques = False
 
     @property
     def q_reference(self) -> np.ndarray:
@@ -160,19 +183,50 @@ class Skills:
         self.follow(trajectory.time_parameterize(
             path, scale=self.speed if speed is None else speed))
 
-    def straight(self, T: np.ndarray, speed: float = 0.2) -> None:
-        """Move the grasp point on a straight line to the pose ``T`` (4, 4)."""
+    def straight(self, T: np.ndarray, speed: float = 0.2) -> list[np.ndarray]:
+        """Move the grasp point on a straight line to the pose ``T`` (4, 4); the joint
+        path it took, which reversed (``move(path[::-1], speed)``) comes back to the
+        very configuration it started from."""
         try:
             path = trajectory.cartesian_segment(self.q_reference, T)
         except IKError as error:
             raise TaskAbortedError(
                 f"the straight-line motion has no IK solution ({error})") from error
         self.move(path, speed)
+        return path
 
     def hold(self, duration: float) -> None:
         """Keep the arm at :attr:`q_reference` for ``duration`` [s]."""
         q = self.q_reference
         self.follow(trajectory.time_parameterize([q, q]), hold=duration)
+
+    def weigh(self, at: np.ndarray | None = None, settle: float = WEIGH_SETTLE,
+              duration: float = WEIGH_TIME) -> weighing.StaticLoad:
+        """Hold still, then read the joint torque sensors for ``duration`` [s]: their
+        mean and the estimated configuration's (for :func:`pandalab.weighing.tare`).
+
+        Parameters
+        ----------
+        at : ndarray, shape (7,), optional
+            The configuration to weigh at [rad], such as an earlier weighing's
+            ``q``: after a first ``settle`` [s] the reference is shifted by what
+            the arm is off it (its static tracking error), and settles again.
+        """
+        self.hold(settle)
+        for _ in range(0 if at is None else WEIGH_CORRECTIONS):
+            offset = np.asarray(at) - self.log[-1][1].q_est[-WEIGH_SAMPLES:].mean(axis=0)
+            q = self.q_reference
+            self.move([q, q + offset], WEIGH_SPEED)
+            self.hold(settle)
+        first = len(self.log)
+        self._sensing_torques = True
+        try:
+            self.hold(duration)
+        finally:
+            self._sensing_torques = False
+        logs = [log for _, log in self.log[first:]]
+        return weighing.static_load(np.vstack([log.q_est for log in logs]),
+                                    np.vstack([log.tau_J for log in logs]))
 
     def follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
         """Track ``traj``, then hold its end for ``hold`` [s].
@@ -191,7 +245,7 @@ class Skills:
     def _run(self, traj, duration: float) -> None:
         log = loop.run(self.sim, self.controller, traj, duration=duration,
                        joint_filter=self.joint_filter, record=self.record,
-                       max_error=self.max_error)
+                       max_error=self.max_error, torque_sensors=self._sensing_torques)
         if len(log.t):
             self.log.append((self.phase, log))
         if log.stopped:    # its t is the simulator's clock: time since the run began

@@ -38,7 +38,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pandalab import collision, control, joint_ekf, kinematics, loop, perception, robot
+from pandalab import (
+    collision,
+    control,
+    joint_ekf,
+    kinematics,
+    loop,
+    perception,
+    robot,
+)
 from pandalab import planning as planning  # the skills' planner, as task.planning
 from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel
@@ -47,6 +55,7 @@ from pandalab.estimation import JointFilter
 from pandalab.landmark import LandmarkFilter
 from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
 from pandalab.skills import EMPTY_HAND_STD, Skills
+from pandalab.weighing import Weighing, tare
 
 OBJECT_REGION_X = (0.40, 0.60)
 """Where the object may stand, x [m]."""
@@ -99,6 +108,10 @@ PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "r
 """The phases of a pick and place, in order."""
 
 
+TORQUE_NOISE_STD = 0.05
+"""Default noise of the joint torque sensors [N m] (an assumption: Franka does not
+state one)."""
+
 PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
 
@@ -134,6 +147,9 @@ class TaskOptions:
         there pushes the arm as hard the other way.
     joint_noise_std : float
         Encoder noise [rad].
+    torque_noise_std : float
+        Noise of the joint torque sensors [N m], which weigh the object
+        (:func:`pandalab.weighing.tare`).
     depth_noise_std, rgb_noise_std : float
         Camera noise [m], [0-255 levels].
     speed : float
@@ -166,6 +182,7 @@ class TaskOptions:
     friction: str = "dry"
     friction_compensation: bool | None = None
     joint_noise_std: float = 1e-3
+    torque_noise_std: float = TORQUE_NOISE_STD
     depth_noise_std: float = 0.005
     rgb_noise_std: float = 5.0
     speed: float = 0.5
@@ -188,6 +205,7 @@ class TaskOptions:
         as_choice(self.joint_filter, "joint_filter", ("kalman", "ekf"))
         as_choice(self.payload_law, "payload_law", PAYLOAD_LAWS)
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
+        as_positive(self.torque_noise_std, "torque_noise_std", 1.0, allow_zero=True)
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
         as_positive(self.speed, "speed", 1.0)
@@ -215,9 +233,9 @@ def _adaptive_law(options: TaskOptions, model, dt: float) -> control.AdaptiveCon
 def _mass_alone(controller: control.AdaptiveController) -> Iterator[None]:
     """Adapt only the mass for a while (a rigid law's other gains held at zero).
 
-    The lift is short, and the rated-payload check reads its last estimate: the
-    first moment, slow by design, would take part of the box's torque there and
-    leave the mass low (6 % at 1 kg), enough to carry a box above the rating.
+    The lift is short, and the carry starts from its last estimate: the first
+    moment, slow by design, would take part of the box's torque there and leave
+    the mass low (6 % at 1 kg).
     """
     if not isinstance(controller, control.RigidPayloadController):
         yield
@@ -288,6 +306,12 @@ class PickPlaceResult:
         :meth:`~pandalab.control.AdaptiveController.restart_average`) [kg]. A run
         that stopped before gives the estimate at the end of the lift (0 before
         the lift).
+    weighing : pandalab.weighing.Weighing or None
+        The object weighed by the joint torque sensors after the lift, against the
+        empty hand before the approach, at the same configuration
+        (:func:`pandalab.weighing.tare`): free of the arm model's error and of
+        friction, and what the rated-payload check reads. None if the run stopped
+        before; its mass is :attr:`weighed_mass_kg`.
     sim_time_s, wall_time_s : float
         Simulated and wall-clock duration [s].
     object_estimate : ndarray, shape (3,) or None
@@ -311,6 +335,7 @@ class PickPlaceResult:
     reason: str | None
     placement_error_m: float
     mass_estimate_kg: float
+    weighing: Weighing | None
     sim_time_s: float
     wall_time_s: float
     object_estimate: np.ndarray | None
@@ -321,6 +346,11 @@ class PickPlaceResult:
     saturated_steps: int
     found_at: tuple[int, int] | None
     log: TaskLog = field(repr=False)
+
+    @property
+    def weighed_mass_kg(self) -> float | None:
+        """The weighed mass [kg] (:attr:`weighing`), None if the run stopped before."""
+        return None if self.weighing is None else self.weighing.mass
 
     def replay_boxes(self) -> list[dict]:
         """The wall and the object as keyword arguments of :class:`pandalab.viz.BoxTrack`."""
@@ -333,8 +363,10 @@ class PickPlaceResult:
     def summary(self) -> str:
         """One line for a terminal or a notebook."""
         outcome = "success" if self.success else f"failed: {self.reason}"
+        weighed = ("" if self.weighed_mass_kg is None
+                   else f" (weighed {self.weighed_mass_kg:.3f} kg)")
         return (f"{outcome}; placement error {1e3 * self.placement_error_m:.1f} mm, "
-                f"mass estimate {self.mass_estimate_kg:.3f} kg, "
+                f"mass estimate {self.mass_estimate_kg:.3f} kg{weighed}, "
                 f"{self.sim_time_s:.1f} s simulated in {self.wall_time_s:.1f} s")
 
 
@@ -409,7 +441,8 @@ class _PickAndPlace:
                               rgb_noise_std=options.rgb_noise_std)
         friction = None if options.friction == "none" else options.friction
         self.sim = PandaSim(gui=options.gui, friction=friction, seed=seed,
-                            joint_noise_std=options.joint_noise_std, camera=camera,
+                            joint_noise_std=options.joint_noise_std,
+                            torque_noise_std=options.torque_noise_std, camera=camera,
                             faults=options.faults)
         self.sim.add_obstacle(WALL_CENTRE, WALL_SIZE, (0.6, 0.6, 0.65, 1.0))
         self.box = self.sim.add_object([*object_xy, OBJECT_SIZE[2] / 2], object_mass,
@@ -432,6 +465,7 @@ class _PickAndPlace:
         self.object_estimate: np.ndarray | None = None
         self.found_at: tuple[int, int] | None = None
         self.mass_estimate = 0.0
+        self.weighing: Weighing | None = None
 
     def close(self) -> None:
         self.sim.close()
@@ -493,7 +527,8 @@ class _PickAndPlace:
         return True
 
     def pick(self) -> None:
-        """Plan to the object, approach, grasp and lift it: :attr:`mass_estimate`."""
+        """Plan to the object, weigh the empty hand above it, approach, grasp, lift it
+        back to the same configuration and weigh it there: :attr:`weighing`."""
         poses = keyframes(self.object_estimate)
         self._enter("plan")
         self.checker.fingers = robot.FINGER_OPENING_MAX
@@ -501,26 +536,28 @@ class _PickAndPlace:
                                 "to the object")
         self._enter("approach")
         self.skills.move(path)
-        self.skills.straight(poses.grasp)
+        empty = self.skills.weigh()
+        descent = self.skills.straight(poses.grasp)
         self._enter("grasp")
         self.skills.grasp(OBJECT_SIZE[1])
         self.controller.adapt = self.options.adaptive
         self._enter("lift")
         with _mass_alone(self.controller):
-            self.skills.straight(poses.pre_grasp)
-            self.skills.hold(0.2)
+            self.skills.move(descent[::-1], 0.2)
+            loaded = self.skills.weigh(at=empty.q)
+        self.weighing = tare(loaded, empty, self.model)
         self.mass_estimate = self.controller.m_hat
-        if self.mass_estimate > self.options.rated_payload:
+        if self.weighing.mass > self.options.rated_payload:
             self._put_back(poses.grasp)
 
     def _put_back(self, T_grasp: np.ndarray) -> None:
         """Set the object down at ``T_grasp``, let go, back off; then end the run."""
-        estimate = self.mass_estimate
+        estimate = self.weighing.mass
         self.skills.straight(T_grasp @ _lift(0.003))
         self.skills.release()
         self.skills.straight(hand_down(kinematics.fk(self.skills.q_reference)[:3, 3]
                                        + [0, 0, CLEARANCE]))
-        raise TaskAbortedError(f"the object is too heavy: estimated {estimate:.2f} kg, above "
+        raise TaskAbortedError(f"the object is too heavy: weighed {estimate:.2f} kg, above "
                                f"the rated payload of {self.options.rated_payload:.1f} kg; "
                                "put back down")
 
@@ -631,6 +668,7 @@ def _result(run: _PickAndPlace, reason: str | None, wall_s: float) -> PickPlaceR
     tau_max = robot.joint_limits().tau_max * sim.faults.torque_scale
     saturated = control.saturated_periods(log.tau, tau_max)
     return PickPlaceResult(success, reason, placement_error, float(run.mass_estimate),
+                           run.weighing,
                            float(sim.t), wall_s, run.object_estimate, estimate_error,
                            _phase_timings(motions, sim.dt, run.clock.wall_s), sim.fault_log,
                            run.joint_filter.rejected, saturated, run.found_at, log)

@@ -419,3 +419,50 @@ def test_weak_motors_clip_the_command():
 def test_bad_faults_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Faults(**kwargs)
+
+
+def test_the_torque_sensors_read_the_gravity_load_that_stiction_partly_carries(model):
+    """Commanding 97 % of G(q), the arm is held by the PD and stiction together; the
+    sensors behind the gears read G(q) all the same."""
+    q0 = robot.Q_READY + np.array([0.1, 0.2, -0.1, 0.1, 0.05, 0.1, 0.0])
+    with PandaSim(table=False, friction="dry") as sim:
+        sim.reset(q0)
+        for _ in range(500):
+            sim.step(0.97 * model.gravity(sim.q) - 200 * (sim.q - q0) - 20 * sim.dq)
+        carried = model.gravity(sim.q) - sim.tau_commanded
+        assert np.abs(carried).max() > 0.1          # the friction motors carry some of it
+        np.testing.assert_allclose(sim.read_torques(), model.gravity(sim.q), atol=1e-3)
+
+
+def test_the_torque_sensors_read_the_arm_s_dynamics_while_it_moves(model, rng):
+    """Pushed above the dry level, a slipping arm's sensors read M ddq + C dq + G,
+    the torque that reached the links: the command minus the friction."""
+    with PandaSim(table=False, friction="dry") as sim:
+        q, dq = random_configurations(rng, 1)[0], rng.uniform(-0.5, 0.5, 7)
+        sim.reset(q, dq)
+        tau = model.gravity(q) + rng.uniform(-2, 2, 7)
+        sim.step(tau)
+        ddq = (sim.dq - dq) / sim.dt
+        np.testing.assert_allclose(sim.read_torques(), model.inverse_dynamics(q, dq, ddq),
+                                   atol=2e-2)
+
+
+def test_torque_noise_is_seeded_and_leaves_the_joint_readings_as_they_were():
+    def run(torque_noise_std):
+        with PandaSim(seed=3, joint_noise_std=1e-3, torque_noise_std=torque_noise_std) as sim:
+            torques, joints = [], []
+            for _ in range(500):
+                torques.append(sim.read_torques())
+                joints.append(sim.read_joints().q)
+            return np.array(torques), np.array(joints)
+
+    quiet, joints_quiet = run(0.0)
+    noisy, joints_noisy = run(0.05)
+    np.testing.assert_array_equal(joints_quiet, joints_noisy)     # exact: its own stream
+    assert np.std(noisy - quiet) == pytest.approx(0.05, rel=0.05)
+    np.testing.assert_array_equal(run(0.05)[0], noisy)             # exact: seeded
+
+
+def test_a_bad_torque_noise_is_named():
+    with pytest.raises(ValueError, match="torque_noise_std"):
+        PandaSim(torque_noise_std=-0.1)

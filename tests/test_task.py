@@ -84,19 +84,18 @@ def test_an_object_above_the_rated_payload_is_put_back():
     result = task.pick_and_place((0.45, -0.15), 4.5, seed=0, model="true")
     assert not result.success
     assert "too heavy" in result.reason and "rated payload of 3.0 kg" in result.reason
-    assert result.mass_estimate_kg > 3.0
+    assert result.weighed_mass_kg == pytest.approx(4.5, rel=0.01)
+    assert f"weighed {result.weighed_mass_kg:.2f} kg" in result.reason
     final = result.log.object_position[-1]
     np.testing.assert_allclose(final, [0.45, -0.15, task.OBJECT_SIZE[2] / 2], atol=5e-3)
     assert result.log.fingers[-1] > task.OBJECT_SIZE[1] / 2      # the hand let go
 
 
 def test_a_box_just_above_the_rated_payload_is_refused():
-    """3.2 kg on the default pipeline. The check reads the estimate at the end of the
-    lift, where the rigid law adapts the mass alone: with the first moment adapting
-    too, the mass was 6 % low there and this box was carried."""
+    """3.2 kg on the default pipeline: the check reads the torque sensors' tare."""
     result = task.pick_and_place((0.5, -0.2), 3.2, seed=0)
     assert not result.success and "too heavy" in result.reason
-    assert abs(result.mass_estimate_kg - 3.2) < 0.05 * 3.2
+    assert result.weighed_mass_kg == pytest.approx(3.2, rel=0.01)
 
 
 def test_a_slippery_object_is_reported_lost():
@@ -201,7 +200,7 @@ def test_the_estimate_follows_a_mass_change_in_the_hand():
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
-                                 faults=Faults(slip_after=1.0))
+                                 faults=Faults(slip_after=2.5))
     slipped_at = result.faults.slipped_at
     assert slipped_at is not None
     phase = task.PHASES[result.log.phase[np.searchsorted(result.log.t, slipped_at)]]
@@ -283,3 +282,17 @@ def test_the_tasks_ekf_starts_with_an_empty_hand():
         f = task._joint_filter(task.TaskOptions(joint_filter="ekf"), model, None, 1e-3,
                                robot.Q_READY)
     assert f.payload_estimate == 0.0 and np.sqrt(f.P[-1, -1]) == pytest.approx(EMPTY_HAND_STD)
+
+
+def test_the_tare_weighs_a_light_box_the_adaptive_law_misreads():
+    """Run 3 of the benchmark's 0.1 kg sweep: the adaptive law's mean over the carry
+    is more than 5 % off; the torque sensors' tare, at the empty reading's
+    configuration, is within 2 %."""
+    result = task.pick_and_place((0.40330552710570583, -0.17056209768515), 0.1, seed=3)
+    assert result.success, result.reason
+    assert abs(result.mass_estimate_kg / 0.1 - 1) > 0.05
+    assert abs(result.weighed_mass_kg / 0.1 - 1) < 0.02
+    # Joints 1-6 back within a milliradian; joint 7 turns about the vertical, which
+    # gravity does not load, and its low gain leaves it farther under stiction.
+    assert np.abs(result.weighing.q_offset[:6]).max() < 1e-3
+    assert "weighed 0.09" in result.summary()
