@@ -205,6 +205,9 @@ class Skills:
         """Hold still, then read the joint torque sensors for ``duration`` [s]: their
         mean and the estimated configuration's (for :func:`pandalab.weighing.tare`).
 
+        The adaptive law pauses meanwhile: the shifts below creep under stiction,
+        where the tracking error is friction's, not payload.
+
         Parameters
         ----------
         at : ndarray, shape (7,), optional
@@ -212,18 +215,20 @@ class Skills:
             ``q``: after a first ``settle`` [s] the reference is shifted by what
             the arm is off it (its static tracking error), and settles again.
         """
-        self.hold(settle)
-        for _ in range(0 if at is None else WEIGH_CORRECTIONS):
-            offset = np.asarray(at) - self.log[-1][1].q_est[-WEIGH_SAMPLES:].mean(axis=0)
-            q = self.q_reference
-            self.move([q, q + offset], WEIGH_SPEED)
-            self.hold(settle)
-        first = len(self.log)
-        self._sensing_torques = True
+        adapting, self.controller.adapt = self.controller.adapt, False
         try:
+            self.hold(settle)
+            for _ in range(0 if at is None else WEIGH_CORRECTIONS):
+                offset = np.asarray(at) - self.log[-1][1].q_est[-WEIGH_SAMPLES:].mean(axis=0)
+                q = self.q_reference
+                self.move([q, q + offset], WEIGH_SPEED)
+                self.hold(settle)
+            first = len(self.log)
+            self._sensing_torques = True
             self.hold(duration)
         finally:
             self._sensing_torques = False
+            self.controller.adapt = adapting
         logs = [log for _, log in self.log[first:]]
         return weighing.static_load(np.vstack([log.q_est for log in logs]),
                                     np.vstack([log.tau_J for log in logs]))

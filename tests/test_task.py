@@ -200,7 +200,7 @@ def test_the_estimate_follows_a_mass_change_in_the_hand():
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
-                                 faults=Faults(slip_after=2.5))
+                                 faults=Faults(slip_after=2.4))
     slipped_at = result.faults.slipped_at
     assert slipped_at is not None
     phase = task.PHASES[result.log.phase[np.searchsorted(result.log.t, slipped_at)]]
