@@ -55,7 +55,6 @@ WEIGH_SAMPLES = 100
 """Periods whose mean estimated configuration the shift corrects."""
 WEIGH_SPEED = 0.05
 """Fraction of the velocity and acceleration limits of the shift."""
-"""A joint filter's uncertainty in the payload once the hand has let go [kg]."""
 
 
 class Skills:

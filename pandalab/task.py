@@ -38,15 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pandalab import (
-    collision,
-    control,
-    joint_ekf,
-    kinematics,
-    loop,
-    perception,
-    robot,
-)
+from pandalab import collision, control, joint_ekf, kinematics, loop, perception, robot
 from pandalab import planning as planning  # the skills' planner, as task.planning
 from pandalab._checks import as_choice, as_positive, as_vector
 from pandalab.dynamics import PandaModel

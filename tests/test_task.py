@@ -134,6 +134,7 @@ def test_a_planning_failure_is_retried_then_reported(monkeypatch):
     (((0.5, -0.2), 1.0), {"payload_law": "sphere"},
      "payload_law = 'sphere' is not one of 'rigid', 'point mass'"),
     (((0.5, -0.2), 1.0), {"speed": 2.0}, r"speed = 2.0 is outside \(0, 1.0\]"),
+    (((0.5, -0.2), 1.0), {"torque_noise_std": -0.1}, r"torque_noise_std = -0.1 is outside"),
 ])
 def test_bad_input_is_refused_before_anything_runs(args, kwargs, match):
     with pytest.raises(ValueError, match=match):
