@@ -46,11 +46,12 @@ EMPTY_HAND_STD = 0.01
 
 WEIGH_SETTLE = 0.2
 """How long :meth:`Skills.weigh` holds still before it reads the torque sensors [s]."""
-WEIGH_TIME = 0.5
+WEIGH_TIME = 1.0
 """How long :meth:`Skills.weigh` averages the torque sensors [s]."""
 WEIGH_CORRECTIONS = 2
 """Times :meth:`Skills.weigh` shifts its reference onto the asked configuration: under
-stiction one shift leaves about a third of the offset (1-3 mrad to 0.3 mrad in two)."""
+stiction one shift leaves about a third of the offset (1-3 mrad before, a few tenths
+after two)."""
 WEIGH_SAMPLES = 100
 """Periods whose mean estimated configuration the shift corrects."""
 WEIGH_SPEED = 0.05
