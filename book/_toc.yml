@@ -45,6 +45,7 @@ parts:
           - file: appendix/api/landmark
           - file: appendix/api/dynamics
           - file: appendix/api/friction
+          - file: appendix/api/weighing
           - file: appendix/api/symbolic
           - file: appendix/api/two-link
           - file: appendix/api/lyapunov
