@@ -104,6 +104,11 @@ TORQUE_NOISE_STD = 0.05
 """Default noise of the joint torque sensors [N m] (an assumption: Franka does not
 state one)."""
 
+RATED_PAYLOAD_MARGIN = 0.01
+"""How far above the rated payload the weighed mass may read before the object is
+refused, relative: the tare's error from 1 to 3 kg is below half of this, so a box
+at the rating is not refused for it."""
+
 PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
 
@@ -149,7 +154,8 @@ class TaskOptions:
     planning_attempts : int
         RRT-Connect attempts (new seeds) before a plan fails.
     rated_payload : float
-        Heavier estimates are refused [kg].
+        Heavier objects are refused, weighed by the tare (with
+        :data:`RATED_PAYLOAD_MARGIN`) [kg].
     object_friction : float
         Friction coefficient of the object's surfaces, part of the scene: a
         slippery object slips out of the grasp.
@@ -539,7 +545,7 @@ class _PickAndPlace:
             loaded = self.skills.weigh(at=empty.q)
         self.weighing = tare(loaded, empty, self.model)
         self.mass_estimate = self.controller.m_hat
-        if self.weighing.mass > self.options.rated_payload:
+        if self.weighing.mass > (1 + RATED_PAYLOAD_MARGIN) * self.options.rated_payload:
             self._put_back(poses.grasp)
 
     def _put_back(self, T_grasp: np.ndarray) -> None:

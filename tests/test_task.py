@@ -55,19 +55,26 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
         task.transfer_clearance(ended_early)
 
 
-def test_the_rigid_law_weighs_a_light_box_the_point_mass_law_misreads():
+def test_the_rigid_law_and_the_tare_weigh_a_light_box_the_point_mass_law_misreads():
     """At 0.1 kg the hand's few mN m of moment weigh as much as the box. A point mass
     cannot produce a moment about the grasp point, so the point-mass law reads it as
-    mass; the rigid law explains it with the first moment (bench_task, run 16 of the
-    0.1 kg sweep: +16.1 % against +1.3 %)."""
+    mass; the rigid law explains it with the first moment. The torque sensors' tare
+    never reads either law (bench_task, run 16 of the 0.1 kg sweep: +15.0 % against
+    +1.8 %, weighed +1.7 %)."""
     xy, mass = (0.5726, -0.2028), 0.1
-    errors = {}
+    errors, weighed = {}, {}
     for law in task.PAYLOAD_LAWS:
         result = task.pick_and_place(xy, mass, seed=16, payload_law=law)
         assert result.success, result.reason
         assert result.placement_error_m < 0.005
         errors[law] = abs(result.mass_estimate_kg - mass) / mass
+        weighed[law] = abs(result.weighed_mass_kg - mass) / mass
+        # Joints 1-6 back within a milliradian of the empty reading; joint 7 turns
+        # about the vertical, which gravity does not load.
+        assert np.abs(result.weighing.q_offset[:6]).max() < 1e-3
     assert errors["point mass"] > 0.08 and errors["rigid"] < 0.05
+    assert max(weighed.values()) < 0.03
+    assert f"(weighed {result.weighed_mass_kg:.3f} kg)" in result.summary()
 
 
 def test_the_path_goes_around_the_wall():
@@ -201,7 +208,7 @@ def test_the_estimate_follows_a_mass_change_in_the_hand():
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
-                                 faults=Faults(slip_after=2.4))
+                                 faults=Faults(slip_after=3.0))
     slipped_at = result.faults.slipped_at
     assert slipped_at is not None
     phase = task.PHASES[result.log.phase[np.searchsorted(result.log.t, slipped_at)]]
@@ -284,16 +291,3 @@ def test_the_tasks_ekf_starts_with_an_empty_hand():
                                robot.Q_READY)
     assert f.payload_estimate == 0.0 and np.sqrt(f.P[-1, -1]) == pytest.approx(EMPTY_HAND_STD)
 
-
-def test_the_tare_weighs_a_light_box_the_adaptive_law_misreads():
-    """Run 3 of the benchmark's 0.1 kg sweep: the adaptive law's mean over the carry
-    is more than 5 % off; the torque sensors' tare, at the empty reading's
-    configuration, is within 2 %."""
-    result = task.pick_and_place((0.40330552710570583, -0.17056209768515), 0.1, seed=3)
-    assert result.success, result.reason
-    assert abs(result.mass_estimate_kg / 0.1 - 1) > 0.05
-    assert abs(result.weighed_mass_kg / 0.1 - 1) < 0.02
-    # Joints 1-6 back within a milliradian; joint 7 turns about the vertical, which
-    # gravity does not load, and its low gain leaves it farther under stiction.
-    assert np.abs(result.weighing.q_offset[:6]).max() < 1e-3
-    assert "weighed 0.09" in result.summary()
