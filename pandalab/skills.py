@@ -5,7 +5,8 @@ adaptive controller, the joint filter, the collision checker of the robot's map,
 a random generator) and offers what the arm can do: find a joint configuration
 (:meth:`~Skills.ik`) and a path to it (:meth:`~Skills.plan`), move along a path
 (:meth:`~Skills.move`, :meth:`~Skills.straight`), track a trajectory
-(:meth:`~Skills.follow`), stand still (:meth:`~Skills.hold`), close on an object
+(:meth:`~Skills.follow`), stand still (:meth:`~Skills.hold`), weigh what the hand
+holds with the joint torque sensors (:meth:`~Skills.weigh`), close on an object
 and let it go (:meth:`~Skills.grasp`, :meth:`~Skills.release`).
 
 Every motion starts from where the last one's reference ended, so a script of
