@@ -286,7 +286,8 @@ class PandaSim(OwnsClient):
         self.fault_log = FaultLog()
         self.rng = np.random.default_rng(None if seed is None else as_seed(seed))
         # Its own stream, so that reading the torques leaves the other noise as it was.
-        self._torque_rng = np.random.default_rng(None if seed is None else (seed, 1))
+        self._torque_rng = np.random.default_rng(
+            None if seed is None else np.random.SeedSequence(seed).spawn(1)[0])
         solver_iterations = as_int_in(solver_iterations, "solver_iterations", 1,
                                       MAX_SOLVER_ITERATIONS)
         if camera is not None and not isinstance(camera, CameraConfig):
@@ -298,7 +299,7 @@ class PandaSim(OwnsClient):
         self._bodies: set[int] = set()     # every id object_pose accepts
         self.t = 0.0
         self.tau_commanded = np.zeros(robot.N_JOINTS)
-        self._tau_applied = np.zeros(robot.N_JOINTS)
+        self._tau_applied: np.ndarray | None = None    # none since the last reset
         self.payload_mass = 0.0
         self._state: tuple[np.ndarray, np.ndarray] | None = None
         self._configure_engine(solver_iterations)
@@ -376,7 +377,7 @@ class PandaSim(OwnsClient):
         self._finger_force = GRASP_FORCE / 2
         self._drive_fingers()
         self.tau_commanded = np.zeros(7)
-        self._tau_applied = np.zeros(7)
+        self._tau_applied = None
         self._state = None
 
     def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -384,11 +385,14 @@ class PandaSim(OwnsClient):
         if self._state is None:
             states = p.getJointStates(self.body, ARM_JOINTS, physicsClientId=c)
             self._state = (np.array([s[0] for s in states]), np.array([s[1] for s in states]))
+            # What each velocity motor (dry friction, 0 without it) applied last step.
+            self._friction_applied = np.array([s[3] for s in states])
         return self._state
 
     def read_torques(self) -> np.ndarray:
         r"""The joint torque sensors [N m], shape (7,): the torque each joint passed
-        to its link in the last step, plus seeded Gaussian noise (``torque_noise_std``).
+        to its link in the last step, plus seeded Gaussian noise (``torque_noise_std``);
+        zero (and noise) after :meth:`reset`, before any step.
 
         Like the Panda's (``tau_J`` in libfranka's robot state), the sensors sit
         behind the gears, so joint friction is not in their reading: they read
@@ -397,13 +401,11 @@ class PandaSim(OwnsClient):
         carries part of it. (Dry friction's share is what its velocity motor
         applied in that step.)
         """
-        c = self.client
-        friction = np.array([s[3] for s in p.getJointStates(self.body, ARM_JOINTS,
-                                                             physicsClientId=c)])
-        if self.friction.kind != "dry":
-            friction[:] = 0.0
-        return (self._tau_applied + friction
-                + self._torque_rng.normal(0.0, self.torque_noise_std, robot.N_JOINTS))
+        link = np.zeros(robot.N_JOINTS)
+        if self._tau_applied is not None:
+            self._read_state()
+            link = self._tau_applied + self._friction_applied
+        return link + self._torque_rng.normal(0.0, self.torque_noise_std, robot.N_JOINTS)
 
     @property
     def q(self) -> np.ndarray:

@@ -47,14 +47,19 @@ EMPTY_HAND_STD = 0.01
 
 WEIGH_SETTLE = 0.2
 """How long :meth:`Skills.weigh` holds still before it reads the torque sensors [s]."""
-WEIGH_TIME = 1.0
+WEIGH_DURATION = 1.0
 """How long :meth:`Skills.weigh` averages the torque sensors [s]."""
 WEIGH_CORRECTIONS = 2
 """Times :meth:`Skills.weigh` shifts its reference onto the asked configuration: under
-stiction one shift leaves about a third of the offset (1-3 mrad before, a few tenths
-after two)."""
-WEIGH_SAMPLES = 100
-"""Periods whose mean estimated configuration the shift corrects."""
+stiction one shift leaves about a third of the offset (for a 0.1-1 kg box, 1-3 mrad
+before and under 1 mrad after two; a few mrad can stay on a wrist joint under a
+heavy one)."""
+WEIGH_OFFSET_PERIODS = 100
+"""Periods whose mean estimated configuration measures the offset a shift corrects."""
+MAX_WEIGH_SHIFT = 0.1
+"""Largest shift of :meth:`Skills.weigh` [rad], a few times the largest static error
+measured (about 0.04 rad, on the wrist under stiction);
+a larger offset is not a tracking error, and the shift is not collision-checked."""
 WEIGH_SPEED = 0.05
 """Fraction of the velocity and acceleration limits of the shift."""
 
@@ -184,10 +189,10 @@ class Skills:
         self.follow(trajectory.time_parameterize(
             path, scale=self.speed if speed is None else speed))
 
-    def straight(self, T: np.ndarray, speed: float = 0.2) -> list[np.ndarray]:
+    def straight(self, T: np.ndarray, speed: float = 0.2) -> np.ndarray:
         """Move the grasp point on a straight line to the pose ``T`` (4, 4); the joint
-        path it took, which reversed (``move(path[::-1], speed)``) comes back to the
-        very configuration it started from."""
+        path it took, shape (K, 7), which reversed (``move(path[::-1], speed)``)
+        comes back to the very configuration it started from."""
         try:
             path = trajectory.cartesian_segment(self.q_reference, T)
         except IKError as error:
@@ -202,9 +207,8 @@ class Skills:
         self.follow(trajectory.time_parameterize([q, q]), hold=duration)
 
     def weigh(self, at: np.ndarray | None = None, settle: float = WEIGH_SETTLE,
-              duration: float = WEIGH_TIME) -> weighing.StaticLoad:
-        """Hold still, then read the joint torque sensors for ``duration`` [s]: their
-        mean and the estimated configuration's (for :func:`pandalab.weighing.tare`).
+              duration: float = WEIGH_DURATION) -> weighing.StaticLoad:
+        """Hold still, then read the joint torque sensors for ``duration``.
 
         The adaptive law pauses meanwhile: the shifts below creep under stiction,
         where the tracking error is friction's, not payload.
@@ -213,14 +217,33 @@ class Skills:
         ----------
         at : ndarray, shape (7,), optional
             The configuration to weigh at [rad], such as an earlier weighing's
-            ``q``: after a first ``settle`` [s] the reference is shifted by what
-            the arm is off it (its static tracking error), and settles again.
+            ``q``. After each ``settle`` the reference is shifted by what the arm
+            is off it (its static tracking error), :data:`WEIGH_CORRECTIONS`
+            times; a shift farther than :data:`MAX_WEIGH_SHIFT` is refused.
+        settle : float
+            How long the arm holds still before it reads, and after each shift [s].
+        duration : float
+            How long it reads [s], at least three periods.
+
+        Returns
+        -------
+        pandalab.weighing.StaticLoad
+            The Hann-weighted mean reading and estimated configuration (for
+            :func:`pandalab.weighing.tare`).
         """
+        settle = as_float_in(settle, "settle", self.sim.dt, 10.0, "s")
+        duration = as_float_in(duration, "duration", 3 * self.sim.dt, 60.0, "s")
         adapting, self.controller.adapt = self.controller.adapt, False
         try:
             self.hold(settle)
             for _ in range(0 if at is None else WEIGH_CORRECTIONS):
-                offset = np.asarray(at) - self.log[-1][1].q_est[-WEIGH_SAMPLES:].mean(axis=0)
+                q_now = self.log[-1][1].q_est[-WEIGH_OFFSET_PERIODS:].mean(axis=0)
+                offset = np.asarray(at) - q_now
+                if np.abs(offset).max() > MAX_WEIGH_SHIFT:
+                    raise TaskAbortedError(
+                        f"the arm stands {1e3 * np.abs(offset).max():.1f} mrad off the "
+                        f"configuration to weigh at, more than the "
+                        f"{1e3 * MAX_WEIGH_SHIFT:.0f} mrad a shift may move it")
                 q = self.q_reference
                 self.move([q, q + offset], WEIGH_SPEED)
                 self.hold(settle)

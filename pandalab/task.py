@@ -19,12 +19,12 @@ wall, goal) and the object's size and colour; it never reads the object's true
 position or mass, which only grade the result at the end.
 
 A run is a script of the phases in :data:`PHASES` written in the arm's motion
-skills (:class:`pandalab.skills.Skills`: ik, plan, move, straight, hold, grasp,
-release), with its grasp and place poses from :func:`keyframes`, a pure function
+skills (:class:`pandalab.skills.Skills`: ik, plan, move, straight, hold, weigh,
+grasp, release), with its grasp and place poses from :func:`keyframes`, a pure function
 of the object's estimate; the phase timings and the log are kept apart from both.
 
 Failures end in the result, with a reason: the object not found, no plan, a grasp
-that closed on nothing, a mass estimate above the rated payload (the object is
+that closed on nothing, a weighed mass above the rated payload (the object is
 put back down), the object lost on the way, tracking lost (with the phase, and
 the time on the simulator's clock, which starts with the run).
 """
@@ -106,8 +106,8 @@ state one)."""
 
 RATED_PAYLOAD_MARGIN = 0.01
 """How far above the rated payload the weighed mass may read before the object is
-refused, relative: the tare's error from 1 to 3 kg is below half of this, so a box
-at the rating is not refused for it."""
+refused, relative: the tare's error from 1 to 3 kg is below half of this
+(bench_task: 0.3 % at most), so a box at the rating is not refused for it."""
 
 PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
@@ -133,8 +133,7 @@ class TaskOptions:
         its centre) is not read as a wrong mass
         (:class:`~pandalab.control.RigidPayloadController`, the first moment's
         gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the lift adapts the
-        mass alone, for the rated-payload check at its end, and the box is set
-        down with the mass alone), or a point mass at the grasp point
+        mass alone, and the box is set down with the mass alone), or a point mass at the grasp point
         (:class:`~pandalab.control.AdaptiveController`).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
@@ -203,7 +202,7 @@ class TaskOptions:
         as_choice(self.joint_filter, "joint_filter", ("kalman", "ekf"))
         as_choice(self.payload_law, "payload_law", PAYLOAD_LAWS)
         as_positive(self.joint_noise_std, "joint_noise_std", 0.01, allow_zero=True)
-        as_positive(self.torque_noise_std, "torque_noise_std", 1.0, allow_zero=True)
+        as_positive(self.torque_noise_std, "torque_noise_std", 10.0, allow_zero=True)
         as_positive(self.depth_noise_std, "depth_noise_std", 0.05, allow_zero=True)
         as_positive(self.rgb_noise_std, "rgb_noise_std", 50.0, allow_zero=True)
         as_positive(self.speed, "speed", 1.0)
@@ -306,9 +305,10 @@ class PickPlaceResult:
         the lift).
     weighing : pandalab.weighing.Weighing or None
         The object weighed by the joint torque sensors after the lift, against the
-        empty hand before the approach, at the same configuration
-        (:func:`pandalab.weighing.tare`): free of the arm model's error and of
-        friction, and what the rated-payload check reads. None if the run stopped
+        empty hand above the object before the descent, at nearly the same
+        configuration (:func:`pandalab.weighing.tare`): friction is not in it, and
+        the arm model enters only through the small difference of the two
+        configurations. The rated-payload check reads it. None if the run stopped
         before; its mass is :attr:`weighed_mass_kg`.
     sim_time_s, wall_time_s : float
         Simulated and wall-clock duration [s].
@@ -543,19 +543,21 @@ class _PickAndPlace:
         with _mass_alone(self.controller):
             self.skills.move(descent[::-1], 0.2)
             loaded = self.skills.weigh(at=empty.q)
-        self.weighing = tare(loaded, empty, self.model)
+        # The model's own gravity, not a cache's: the correction is a difference of
+        # a few milliradians, below a cache's refresh distance.
+        self.weighing = tare(loaded, empty, getattr(self.model, "model", self.model))
         self.mass_estimate = self.controller.m_hat
         if self.weighing.mass > (1 + RATED_PAYLOAD_MARGIN) * self.options.rated_payload:
             self._put_back(poses.grasp)
 
     def _put_back(self, T_grasp: np.ndarray) -> None:
         """Set the object down at ``T_grasp``, let go, back off; then end the run."""
-        estimate = self.weighing.mass
+        weighed = self.weighing.mass
         self.skills.straight(T_grasp @ _lift(0.003))
         self.skills.release()
         self.skills.straight(hand_down(kinematics.fk(self.skills.q_reference)[:3, 3]
                                        + [0, 0, CLEARANCE]))
-        raise TaskAbortedError(f"the object is too heavy: weighed {estimate:.2f} kg, above "
+        raise TaskAbortedError(f"the object is too heavy: weighed {weighed:.2f} kg, above "
                                f"the rated payload of {self.options.rated_payload:.1f} kg; "
                                "put back down")
 

@@ -79,3 +79,33 @@ def test_an_unreachable_pose_fails_with_the_residual():
         with pytest.raises(TaskAbortedError, match=r"no collision-free inverse kinematics solution "
                                               r"out of reach \(residual \d\.\de[+-]\d+\)"):
             skills.ik(T, "out of reach")
+
+
+def test_weighing_comes_back_to_the_configuration_asked_for():
+    """Weighed where it stood, after a 5 mrad move away: the shifts bring joints 1-6
+    back within a milliradian, and the reading is the arm's gravity load (at the
+    filter's estimate of q, a milliradian or so off: 50 N m/rad of gradient)."""
+    with arm_skills() as skills, PandaModel() as model:
+        empty = skills.weigh(duration=0.3)
+        q = skills.q_reference
+        skills.move([q, q + 0.005])
+        again = skills.weigh(at=empty.q, duration=0.3)
+        assert np.abs(again.q - empty.q)[:6].max() < 1e-3
+        np.testing.assert_allclose(again.tau_J, model.gravity(again.q), atol=0.15)
+        assert skills.controller.adapt                   # the law's switch as it was
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"duration": 0.0}, r"duration = 0.0 s is outside"),
+    ({"duration": 0.002}, r"duration = 0.002 s is outside"),
+    ({"settle": 0.0}, r"settle = 0.0 s is outside"),
+])
+def test_a_weighing_too_short_is_refused_by_name(kwargs, match):
+    with arm_skills() as skills, pytest.raises(ValueError, match=match):
+        skills.weigh(**kwargs)
+
+
+def test_a_weighing_far_off_the_configuration_asked_for_is_refused():
+    with arm_skills() as skills:
+        with pytest.raises(TaskAbortedError, match=r"mrad off the configuration to weigh at"):
+            skills.weigh(at=skills.q_reference + 0.2, duration=0.1)

@@ -39,16 +39,17 @@ def test_a_box_off_its_grasp_point_is_weighed_with_its_moment(model, rng):
 
 
 def test_what_the_model_gets_wrong_at_both_configurations_cancels(model, rng):
-    """A gravity model off by a whole 0.5 kg at the hand weighs the 0.1 kg box as well
-    as the true one: only its change between the two configurations enters."""
+    """A gravity model off by a whole 0.5 kg at the hand weighs the 0.1 kg box to 1 %:
+    only its change over the two configurations' 1 mrad difference enters."""
     class Biased:
         def gravity(self, q):
             return model.gravity(q) + weighing.wrench_regressor(q) @ [0.5, 0.0, 0.0, 0.0]
 
     q = random_configurations(rng, 1, margin=0.3)[0]
+    q_loaded = q + rng.normal(0.0, 1e-3, 7)       # nearly the same configuration
     empty = weighing.StaticLoad(q, model.gravity(q), 1)
-    loaded = weighing.StaticLoad(q, _held(model, q, 0.1, ZERO[:3]), 1)
-    assert weighing.tare(loaded, empty, Biased()).mass == pytest.approx(0.1, rel=1e-6)
+    loaded = weighing.StaticLoad(q_loaded, _held(model, q_loaded, 0.1, ZERO[:3]), 1)
+    assert weighing.tare(loaded, empty, Biased()).mass == pytest.approx(0.1, rel=0.01)
 
 
 def test_a_grip_moment_about_the_vertical_is_not_read_as_mass(model, rng):
