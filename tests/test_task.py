@@ -60,7 +60,7 @@ def test_the_rigid_law_and_the_tare_weigh_a_light_box_the_point_mass_law_misread
     cannot produce a moment about the grasp point, so the point-mass law reads it as
     mass; the rigid law explains it with the first moment. The torque sensors' tare
     never reads either law (bench_task, run 16 of the 0.1 kg sweep: +15.0 % against
-    +1.8 %, weighed +1.7 %)."""
+    +1.8 %, weighed +0.5 % under both)."""
     xy, mass = (0.5726, -0.2028), 0.1
     errors, weighed = {}, {}
     for law in task.PAYLOAD_LAWS:
