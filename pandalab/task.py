@@ -107,7 +107,7 @@ state one)."""
 RATED_PAYLOAD_MARGIN = 0.01
 """How far above the rated payload the weighed mass may read before the object is
 refused, relative: the tare's error from 1 to 3 kg is below half of this
-(bench_task: 0.3 % at most), so a box at the rating is not refused for it."""
+(bench_task: 0.2 % at most), so a box at the rating is not refused for it."""
 
 PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
