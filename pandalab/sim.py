@@ -302,6 +302,7 @@ class PandaSim(OwnsClient):
         self._tau_applied: np.ndarray | None = None    # none since the last reset
         self.payload_mass = 0.0
         self._state: tuple[np.ndarray, np.ndarray] | None = None
+        self._friction_applied = np.zeros(robot.N_JOINTS)   # refreshed with _state
         self._configure_engine(solver_iterations)
         self.body = self._load_panda()
         self._bodies.add(self.body)

@@ -21,16 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pandalab import (
-    collision,
-    control,
-    kinematics,
-    loop,
-    planning,
-    robot,
-    trajectory,
-    weighing,
-)
+from pandalab import collision, control, kinematics, loop, planning, robot, trajectory, weighing
 from pandalab._checks import as_count, as_float_in, as_positive
 from pandalab.errors import IKError, PlanningError, TaskAbortedError
 from pandalab.estimation import JointFilter
@@ -44,6 +35,9 @@ PAYLOAD_PRIOR = (UNKNOWN_PAYLOAD["payload_mean"], UNKNOWN_PAYLOAD["payload_std"]
 
 EMPTY_HAND_STD = 0.01
 """A joint filter's uncertainty in the payload once the hand has let go [kg]."""
+
+STRAIGHT_SPEED = 0.2
+"""Fraction of the velocity and acceleration limits of :meth:`Skills.straight` by default."""
 
 WEIGH_SETTLE = 0.2
 """How long :meth:`Skills.weigh` holds still before it reads the torque sensors [s]."""
@@ -189,7 +183,7 @@ class Skills:
         self.follow(trajectory.time_parameterize(
             path, scale=self.speed if speed is None else speed))
 
-    def straight(self, T: np.ndarray, speed: float = 0.2) -> np.ndarray:
+    def straight(self, T: np.ndarray, speed: float = STRAIGHT_SPEED) -> np.ndarray:
         """Move the grasp point on a straight line to the pose ``T`` (4, 4); the joint
         path it took, shape (K, 7), which reversed (``move(path[::-1], speed)``)
         comes back to the very configuration it started from."""

@@ -46,7 +46,7 @@ from pandalab.errors import TaskAbortedError
 from pandalab.estimation import JointFilter
 from pandalab.landmark import LandmarkFilter
 from pandalab.sim import CameraConfig, FaultLog, Faults, PandaSim
-from pandalab.skills import EMPTY_HAND_STD, Skills
+from pandalab.skills import EMPTY_HAND_STD, STRAIGHT_SPEED, Skills
 from pandalab.weighing import Weighing, tare
 
 OBJECT_REGION_X = (0.40, 0.60)
@@ -133,8 +133,8 @@ class TaskOptions:
         its centre) is not read as a wrong mass
         (:class:`~pandalab.control.RigidPayloadController`, the first moment's
         gain :data:`~pandalab.control.RIGID_PAYLOAD_GAINS`; the lift adapts the
-        mass alone, and the box is set down with the mass alone), or a point mass at the grasp point
-        (:class:`~pandalab.control.AdaptiveController`).
+        mass alone, and the box is set down with the mass alone), or a point mass
+        at the grasp point (:class:`~pandalab.control.AdaptiveController`).
     friction : {"dry", "none"}
         Joint friction in the simulated world.
     friction_compensation : bool, optional
@@ -541,7 +541,7 @@ class _PickAndPlace:
         self.controller.adapt = self.options.adaptive
         self._enter("lift")
         with _mass_alone(self.controller):
-            self.skills.move(descent[::-1], 0.2)
+            self.skills.move(descent[::-1], STRAIGHT_SPEED)
             loaded = self.skills.weigh(at=empty.q)
         # The model's own gravity, not a cache's: the correction is a difference of
         # a few milliradians, below a cache's refresh distance.
