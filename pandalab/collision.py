@@ -253,6 +253,7 @@ class CollisionChecker(OwnsClient):
         self.robot = p.loadURDF(str(robot.urdf_path()), [0, 0, 0], useFixedBase=True,
                                 physicsClientId=self._client)
         self._boxes: dict[int, np.ndarray] = {}         # box id -> edge lengths [m]
+        self._names: dict[int, str] = {}                # box id -> name
         self._held: dict[int, tuple[list, list]] = {}    # box id -> pose in the hand frame
         self._scene_cache = None
         self.sim_ids: dict[int, int] = {}
@@ -327,7 +328,7 @@ class CollisionChecker(OwnsClient):
             p.resetJointState(self.robot, j, self._fingers, physicsClientId=self.client)
         self._scene_cache = None      # the fingers' reach changed
 
-    def add_box(self, position, size, quaternion=None) -> int:
+    def add_box(self, position, size, quaternion=None, name: str | None = None) -> int:
         """Add a fixed box and return its id.
 
         Parameters
@@ -338,6 +339,8 @@ class CollisionChecker(OwnsClient):
             Edge lengths [m], each > 0.
         quaternion : array_like, shape (4,), optional
             Orientation ``(x, y, z, w)``; default: aligned with the world axes.
+        name : str, optional
+            What :meth:`body_name` calls it (default ``"box <id>"``).
         """
         size = as_vector(size, "size", 3)
         if np.any(size <= 0) or np.any(size > WORLD_EXTENT):
@@ -349,6 +352,7 @@ class CollisionChecker(OwnsClient):
                                        physicsClientId=c)
         box = p.createMultiBody(0.0, shape, -1, position.tolist(), orn, physicsClientId=c)
         self._boxes[box] = size.copy()
+        self._names[box] = f"box {box}" if name is None else str(name)
         self._scene_cache = None
         return box
 
@@ -356,7 +360,7 @@ class CollisionChecker(OwnsClient):
         """Remove a box (held or not)."""
         self._check_box(box_id)
         p.removeBody(box_id, physicsClientId=self.client)
-        del self._boxes[box_id]
+        del self._boxes[box_id], self._names[box_id]
         self._held.pop(box_id, None)
         if box_id == self.table:
             self.table = None
@@ -598,6 +602,14 @@ class CollisionChecker(OwnsClient):
             return False
         return _Advancement(self, q_a, q_b, tolerance).covers()
 
+    def body_name(self, body: int, link: int = -1) -> str:
+        """A body of the map in words: a robot link's URDF name, "the table", or the
+        box's name (:meth:`add_box`)."""
+        if body == self.robot:
+            return ("panda_link0" if link == -1 else
+                    p.getJointInfo(body, link, physicsClientId=self.client)[12].decode())
+        return "the table" if body == self.table else self._names[body]
+
     def _pair_distance(self, pair: tuple[int, int, int, int], threshold: float) -> float:
         """Distance of one pair [m], or ``threshold`` if they are at least that far apart."""
         body_a, link_a, body_b, link_b = pair
@@ -747,6 +759,82 @@ class _Advancement:
 
 _LEAST_SPEED = 1e-6
 """Speed bound [m/rad] given to pairs that no joint moves relative to each other."""
+
+
+class ClearanceGuard:
+    r"""Watches the configurations a motion runs through for one nearer the map than ``floor``.
+
+    The planner keeps its margin around the reference; the arm runs the reference
+    plus its tracking error. A guard checks the motion that runs, one estimated
+    configuration per control period, as :meth:`CollisionChecker.edge_is_free`
+    checks an edge: pair :math:`k` last queried at :math:`q_k` (distance
+    :math:`d_k`) is at least
+
+    .. math:: d_k - R_k^\top |q - q_k|
+
+    apart at :math:`q` (:math:`R_k` its lever arms), and is queried again only
+    once that bound falls below ``floor``. A query looks up to ``look_ahead``
+    beyond the floor, so a pair far from everything is queried once per
+    ``look_ahead`` of way, and the periods between cost a (P, 7) product.
+
+    Parameters
+    ----------
+    checker : CollisionChecker
+        The map. Its scene (boxes, held boxes, fingers) must not change while the
+        guard watches.
+    floor : float
+        Clearance [m] below which :meth:`check` reports, in (0, 0.1].
+    look_ahead : float
+        How far beyond ``floor`` a query looks [m], in (0, 1].
+    """
+
+    def __init__(self, checker: CollisionChecker, floor: float, look_ahead: float = 0.05,
+                 horizon: float = 0.0):
+        self.checker = checker
+        self.horizon = as_positive(horizon, "horizon", 1.0, allow_zero=True)
+        self.floor = as_positive(floor, "floor", 0.1)
+        self.threshold = self.floor + as_positive(look_ahead, "look_ahead", 1.0)
+        self.scene = checker._scene()
+        self.known = np.full(len(self.scene.pairs), -np.inf)
+        self.at = np.zeros((len(self.scene.pairs), robot.N_JOINTS))
+        self.queries = 0
+        self.tripped: tuple[float, str] | None = None
+
+    def check(self, q: np.ndarray, dq: np.ndarray | None = None) -> float | None:
+        """None if every pair keeps ``floor`` at ``q`` (7,) [rad] and at ``q + horizon *
+        dq``; else the smallest clearance found [m] (negative is penetration), and
+        :attr:`tripped` says between which bodies."""
+        nearest = self._check(q)
+        if nearest is None and dq is not None and self.horizon:
+            nearest = self._check(q + self.horizon * dq)
+        return nearest
+
+    def _check(self, q: np.ndarray) -> float | None:
+        bound = self.known - np.einsum("ij,ij->i", self.scene.arms, np.abs(q - self.at))
+        near = np.flatnonzero(bound < self.floor)
+        if len(near) == 0:
+            return None
+        checker, pairs, nearest, which = self.checker, self.scene.pairs, np.inf, 0
+        checker._set_configuration(q)
+        for k in near.tolist():
+            self.known[k] = d = checker._pair_distance(pairs[k], self.threshold)
+            self.at[k] = q
+            if d < nearest:
+                nearest, which = d, k
+        self.queries += len(near)
+        if nearest >= self.floor:
+            return None
+        a, b = pairs[which][:2], pairs[which][2:]
+        self.tripped = (nearest, f"{checker.body_name(*a)} and {checker.body_name(*b)}")
+        return nearest
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray | None = None) -> str | None:
+        """:meth:`check` as a reason to stop (for :func:`pandalab.loop.run`'s ``stop_if``)."""
+        if self.check(q, dq) is None:
+            return None
+        distance, bodies = self.tripped
+        return (f"{bodies} came {1e3 * distance:.1f} mm apart in the map, nearer than "
+                f"the guard's {1e3 * self.floor:.1f} mm")
 
 
 def _flatten(aabb) -> tuple[float, ...]:

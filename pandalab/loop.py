@@ -159,13 +159,17 @@ def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
         return None
     error = np.abs(q - q_d)
     outside = np.flatnonzero((q < _Q_MIN - Q_TOLERANCE) | (q > _Q_MAX + Q_TOLERANCE))
-    when = (f"t = {t:.3f} s" if clock is None
-            else f"t = {clock:.3f} s ({t:.3f} s into this motion)")
+    when = _when(t, clock)
     if error.max() > max_error:
         j = int(np.argmax(error))
         return f"tracking lost at {when}: joint {j + 1} is {q[j] - q_d[j]:+.3f} rad off"
     j = int(outside[0])
     return f"tracking lost at {when}: joint {j + 1} at {q[j]:+.3f} rad, past its limit"
+
+
+def _when(t: float, clock: float | None) -> str:
+    """A time into this run [s] in words, with the simulator's clock when known."""
+    return f"t = {t:.3f} s" if clock is None else f"t = {clock:.3f} s ({t:.3f} s into this motion)"
 
 
 def first_reading(sim, attempts: int = 1000):
@@ -203,7 +207,8 @@ class RunLog:
         The joint torque sensors' readings after each period's step
         (:meth:`pandalab.sim.PandaSim.read_torques`), when asked for.
     stopped : str or None
-        Why the run stopped before its end (``max_error`` exceeded), else None.
+        Why the run stopped before its end (``max_error`` exceeded, or
+        ``stop_if``'s reason), else None.
     """
 
     t: np.ndarray
@@ -237,7 +242,8 @@ class RunLog:
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
         truth=None, true_mass: float = 0.0,
         record: Callable[[], np.ndarray] | None = None,
-        max_error: float | None = None, torque_sensors: bool = False) -> RunLog:
+        max_error: float | None = None, stop_if: Callable[[np.ndarray, np.ndarray], str | None] | None = None,
+        torque_sensors: bool = False) -> RunLog:
     """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
 
     Each period: read the joints (noisy, as configured in ``sim``), pass the
@@ -272,6 +278,11 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         ``stopped``, with the time on the simulator's clock ``sim.t`` and into
         this run): a controller that has lost the reference should not drive
         the arm on.
+    stop_if : callable, optional
+        Called with the estimated configuration and velocity each period, after the
+        ``max_error`` check: a string it returns stops the run as ``max_error``
+        does, with that string as the reason (e.g. a
+        :class:`~pandalab.collision.ClearanceGuard`).
     torque_sensors : bool
         Keep the joint torque sensors' readings in ``RunLog.tau_J``.
 
@@ -297,6 +308,9 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         q, dq = software.estimate(reading)
         stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error,
                                                        getattr(sim, "t", None))
+        if not stopped and stop_if is not None:
+            why = stop_if(q, dq)
+            stopped = why and f"{why}, at {_when(t[k], getattr(sim, 't', None))}"
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
                                      log["dq_est"], log["tau"], m_hat, V, _stack(recorded),

@@ -56,6 +56,24 @@ measured (about 0.04 rad, on the wrist under stiction);
 a larger offset is not a tracking error, and the shift is not collision-checked."""
 WEIGH_SPEED = 0.05
 """Fraction of the velocity and acceleration limits of the shift."""
+GUARD_CLEARANCE = 0.005
+"""Clearance in the map [m] at which a guarded motion (:meth:`Skills.move`) is stopped:
+half the planner's margin. The other half covers what the map does not see: the
+held box's pose in the hand (from the camera's estimate, 1-3 mm off), the
+estimate's own error, and the way the arm goes on while it stops."""
+GUARD_HORIZON = 0.2
+"""How far ahead [s] the guard also looks along the estimated velocity, so that a
+motion is stopped before, not at, the floor: the arm runs on for about this long
+while it stops (measured on the payload-free peer of bench_task, at up to 1 rad/s)."""
+GUARDED_MAX_ERROR = 0.05
+"""Estimated tracking error [rad] at which a guarded motion is given up. The guard
+checks the configurations the arm runs through, not the one a stop leaves it in:
+held at its reference, an arm that lags under a load it does not model sags from
+there again (the payload-free peer of bench_task, off by 0.05-0.16 rad, ended in
+the wall after the guard had stopped it). The adaptive pipelines' largest error in
+bench_task's planned motions is 0.026 rad (learned model) and 0.043 (true model)."""
+PROTECTIVE_STOP = 0.3
+"""How long the arm holds its reference still after the guard stops a motion [s]."""
 
 
 class Skills:
@@ -86,6 +104,8 @@ class Skills:
         Estimated tracking error at which a motion is given up [rad].
     grip_check_period : float
         How often the fingers are checked while an object is held [s], at least ``sim.dt``.
+    guard_clearance : float
+        Clearance in the map [m] at which a guarded motion stops, in (0, ``checker.margin``].
 
     Attributes
     ----------
@@ -117,7 +137,7 @@ class Skills:
                  joint_filter: JointFilter, checker: collision.CollisionChecker,
                  rng: np.random.Generator, *, record: Callable[[], np.ndarray], speed: float,
                  planning_attempts: int, ik_attempts: int, max_error: float,
-                 grip_check_period: float):
+                 grip_check_period: float, guard_clearance: float = GUARD_CLEARANCE):
         self.sim, self.controller, self.joint_filter = sim, controller, joint_filter
         self.checker, self.rng, self.record = checker, rng, record
         self.speed = as_positive(speed, "speed", 1.0)
@@ -126,6 +146,7 @@ class Skills:
         self.max_error = as_positive(max_error, "max_error")
         self.grip_check_period = as_float_in(grip_check_period, "grip_check_period", sim.dt,
                                              np.inf, "s")
+        self.guard_clearance = as_positive(guard_clearance, "guard_clearance", checker.margin)
         self.phase = ""
         self.log: list[tuple[str, loop.RunLog]] = []
         self.held_width: float | None = None
@@ -178,10 +199,17 @@ class Skills:
                                f"{self.planning_attempts} attempts ({', '.join(reasons)})")
 
     # -- moving ------------------------------------------------------------------
-    def move(self, path, speed: float | None = None) -> None:
-        """Follow the joint ``path`` (K, 7), timed at ``speed`` (default :attr:`speed`)."""
+    def move(self, path, speed: float | None = None, *, guarded: bool = False) -> None:
+        """Follow the joint ``path`` (K, 7), timed at ``speed`` (default :attr:`speed`).
+
+        ``guarded``: a path free in the map (:meth:`plan`) is run under a
+        :class:`~pandalab.collision.ClearanceGuard`: should the arm come within
+        :attr:`guard_clearance` of a collision in the map, the reference stops, the
+        arm holds it for :data:`PROTECTIVE_STOP`, and the skill
+        raises :class:`~pandalab.errors.TaskAbortedError` naming the two bodies.
+        """
         self.follow(trajectory.time_parameterize(
-            path, scale=self.speed if speed is None else speed))
+            path, scale=self.speed if speed is None else speed), guarded=guarded)
 
     def straight(self, T: np.ndarray, speed: float = STRAIGHT_SPEED) -> np.ndarray:
         """Move the grasp point on a straight line to the pose ``T`` (4, 4); the joint
@@ -251,8 +279,9 @@ class Skills:
         return weighing.static_load(np.vstack([log.q_est for log in logs]),
                                     np.vstack([log.tau_J for log in logs]))
 
-    def follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1) -> None:
-        """Track ``traj``, then hold its end for ``hold`` [s].
+    def follow(self, traj: trajectory.JointTrajectory, hold: float = 0.1, *,
+               guarded: bool = False) -> None:
+        """Track ``traj``, then hold its end for ``hold`` [s] (``guarded``: see :meth:`move`).
 
         While an object is held the motion runs in pieces of :attr:`grip_check_period`,
         the grip checked after each; the pieces sample the very times of the whole.
@@ -260,20 +289,31 @@ class Skills:
         dt = self.sim.dt
         steps = int(round((traj.duration + hold) / dt))
         piece = steps if self.held_width is None else int(round(self.grip_check_period / dt))
+        guard = (collision.ClearanceGuard(self.checker, self.guard_clearance,
+                                          horizon=GUARD_HORIZON) if guarded else None)
         for first in range(0, steps, piece):
-            self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt)
+            self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt, guard)
             if self.held_width is not None:
                 self._check_held()
 
-    def _run(self, traj, duration: float) -> None:
+    def _run(self, traj, duration: float,
+             guard: collision.ClearanceGuard | None = None) -> None:
+        max_error = self.max_error if guard is None else min(self.max_error, GUARDED_MAX_ERROR)
         log = loop.run(self.sim, self.controller, traj, duration=duration,
                        joint_filter=self.joint_filter, record=self.record,
-                       max_error=self.max_error, torque_sensors=self._sensing_torques)
+                       max_error=max_error, stop_if=guard,
+                       torque_sensors=self._sensing_torques)
         if len(log.t):
             self.log.append((self.phase, log))
-        if log.stopped:    # its t is the simulator's clock: time since the run began
-            raise TaskAbortedError(f"{log.stopped}, in the {self.phase} phase (the motors "
-                                   "saturated or the arm hit something)")
+        if not log.stopped:
+            return
+        # its t is the simulator's clock: time since the run began
+        if guard is not None and guard.tripped is not None:
+            self.hold(PROTECTIVE_STOP)     # the reference stops where it was
+            raise TaskAbortedError(f"stopped by the clearance guard in the {self.phase} "
+                                   f"phase: {log.stopped}")
+        raise TaskAbortedError(f"{log.stopped}, in the {self.phase} phase (the motors "
+                               "saturated or the arm hit something)")
 
     # -- the hand ----------------------------------------------------------------
     def grasp(self, width: float) -> None:

@@ -453,7 +453,7 @@ class _PickAndPlace:
         self.joint_filter = _joint_filter(options, self.model, self.controller.coulomb,
                                           self.sim.dt, loop.first_reading(self.sim).q)
         self.checker = collision.CollisionChecker()
-        self.checker.add_box(WALL_CENTRE, WALL_SIZE)
+        self.checker.add_box(WALL_CENTRE, WALL_SIZE, name="the wall")
         self.skills = Skills(self.sim, self.controller, self.joint_filter, self.checker,
                              np.random.default_rng(seed), record=self._record,
                              speed=options.speed, planning_attempts=options.planning_attempts,
@@ -464,6 +464,7 @@ class _PickAndPlace:
         self.found_at: tuple[int, int] | None = None
         self.mass_estimate = 0.0
         self.weighing: Weighing | None = None
+        self.hand_at_grasp: np.ndarray | None = None
 
     def close(self) -> None:
         self.sim.close()
@@ -487,7 +488,7 @@ class _PickAndPlace:
         for round_ in range(1, SEARCH_ROUNDS + 1):
             for number, view in enumerate(SEARCH_VIEWS, start=1):
                 q_view = self.skills.ik(hand_down(view), "for a search view", frame="camera")
-                self.skills.move(self.skills.plan(q_view, "to a search view"))
+                self.skills.move(self.skills.plan(q_view, "to a search view"), guarded=True)
                 if self._look_around(q_view):
                     self.found_at = (round_, number)
                     return
@@ -502,7 +503,7 @@ class _PickAndPlace:
             q = q_view.copy()
             q[:2] += offset
             if not np.allclose(q, self.skills.q_reference):
-                self.skills.move([self.skills.q_reference, q])
+                self.skills.move([self.skills.q_reference, q], guarded=True)
             self.skills.hold(0.1)
             image = self.sim.camera_image()
             detection = None if image is None else perception.detect(
@@ -533,11 +534,12 @@ class _PickAndPlace:
         path = self.skills.plan(self.skills.ik(poses.pre_grasp, "above the object"),
                                 "to the object")
         self._enter("approach")
-        self.skills.move(path)
+        self.skills.move(path, guarded=True)
         empty = self.skills.weigh()
         descent = self.skills.straight(poses.grasp)
         self._enter("grasp")
         self.skills.grasp(OBJECT_SIZE[1])
+        self.hand_at_grasp = kinematics.fk(self.joint_filter.q, "hand")
         self.controller.adapt = self.options.adaptive
         self._enter("lift")
         with _mass_alone(self.controller):
@@ -568,7 +570,7 @@ class _PickAndPlace:
         poses = keyframes(self.object_estimate)
         path = self.skills.plan(self.skills.ik(poses.pre_place, "above the goal"), "to the goal")
         self.controller.restart_average()
-        self.skills.move(path)
+        self.skills.move(path, guarded=True)
         # The estimate above the goal, before the table takes any of the weight
         # (contact forces are not payload, so the adaptation stops here): the mean
         # over the carry, which the placement then uses too.
@@ -589,13 +591,16 @@ class _PickAndPlace:
         self.skills.straight(poses.pre_place)
 
     def _carry_in_the_map(self) -> None:
-        """Attach the estimated box, lifted by :data:`CLEARANCE`, to the hand in the map."""
-        T_hand = kinematics.fk(self.skills.q_reference, "hand")
-        box_id = self.checker.add_box(self.object_estimate + [0, 0, CLEARANCE], OBJECT_SIZE)
+        """Attach the box to the hand in the map, where the hand took it: the camera's
+        estimate seen from the hand's estimated pose at the grasp, centred between
+        the fingers (which centre it as they close)."""
         T_box = np.eye(4)
-        T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
+        T_box[:3, 3] = self.object_estimate
+        T_hand_box = np.linalg.inv(self.hand_at_grasp) @ T_box
+        T_hand_box[1, 3] = 0.0             # the fingers close along the hand's y axis
+        box_id = self.checker.add_box(self.object_estimate, OBJECT_SIZE, name="the object")
         self.checker.fingers = OBJECT_SIZE[1] / 2
-        self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
+        self.checker.attach(box_id, T_hand_box)
 
 
 # -- the record ----------------------------------------------------------------------

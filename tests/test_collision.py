@@ -1,8 +1,11 @@
-"""Tests of pandalab.collision: the certified edges of CollisionChecker.edge_is_free.
+"""Tests of pandalab.collision: the certified edges of CollisionChecker.edge_is_free
+and the ClearanceGuard on the motion that runs.
 
 The checks of single configurations (is_free, distance, the pairs, held boxes) are in
 tests/test_planning.py, beside the planners that use them.
 """
+
+import re
 
 import numpy as np
 import pybullet as p
@@ -151,6 +154,73 @@ def test_apart_aabbs_bound_the_distance_from_below(held):
                 a, la, b, lb = pairs[k]
                 points = p.getClosestPoints(a, b, 5.0, la, lb, physicsClientId=checker.client)
                 assert gap[k] <= min(pt[8] for pt in points)
+
+
+# -- the guard on the motion that runs ----------------------------------------------
+def motion_into_the_wall(n: int = 400) -> list[np.ndarray]:
+    """Configurations from Q_START, past the wall, to Q_GOAL: through the wall."""
+    return [Q_START + s * (Q_GOAL - Q_START) for s in np.linspace(0.0, 1.0, n)]
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_the_guard_reports_exactly_the_configurations_nearer_than_its_floor(held):
+    """check(q) is None if and only if every pair keeps the floor at q: the bound a
+    pair skips a query on is below its distance, never above."""
+    floor = 0.012
+    with scene(held=held) as checker:
+        guard = collision.ClearanceGuard(checker, floor)
+        path = motion_into_the_wall()
+        found = [guard.check(q) for q in path]
+        exact = [checker.distance(q, 0.5) for q in path]
+        assert [d is not None for d in found] == [d < floor for d in exact]
+        assert any(d is not None for d in found) and found[0] is None
+        for d, e in zip(found, exact, strict=True):
+            if d is not None:
+                assert d == pytest.approx(e, abs=1e-9)   # the nearest pair was queried
+        # Far from the wall most periods query nothing: fewer than 8 pairs a period.
+        assert guard.queries < 8 * len(path) < len(guard.scene.pairs) * len(path)
+
+
+def test_the_guard_looks_ahead_along_the_velocity_and_names_the_bodies():
+    path = motion_into_the_wall()
+    with scene() as checker:
+        wall = max(checker._names)              # the last box added
+        checker._names[wall] = "the wall"
+        first = {}
+        for horizon in (0.0, 0.2):
+            guard = collision.ClearanceGuard(checker, 0.005, horizon=horizon)
+            velocity = (path[1] - path[0]) / 0.01        # one step per 10 ms
+            first[horizon] = next(k for k, q in enumerate(path) if guard(q, velocity))
+            assert guard.tripped[1] in {f"panda_{link} and the wall"
+                                        for link in ("hand", "leftfinger", "rightfinger",
+                                                     "link7", "link6", "link5")}
+        assert first[0.2] < first[0.0]
+        assert guard(path[0], velocity) is None
+        reason = collision.ClearanceGuard(checker, 0.005)(path[first[0.0]])
+        assert re.fullmatch(r"panda_\w+ and the wall came -?\d+\.\d mm apart in the map, "
+                            r"nearer than the guard's 5\.0 mm", reason)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"floor": 0.0}, r"floor = 0\.0 is outside \(0, 0\.1\]"),
+    ({"floor": 0.2}, r"floor = 0\.2 is outside"),
+    ({"floor": 0.01, "look_ahead": 0.0}, r"look_ahead = 0\.0 is outside"),
+    ({"floor": 0.01, "horizon": -0.1}, r"horizon = -0\.1 is outside"),
+])
+def test_a_guard_with_bad_settings_is_refused_by_name(kwargs, match):
+    with scene() as checker, pytest.raises(ValueError, match=match):
+        collision.ClearanceGuard(checker, **kwargs)
+
+
+def test_bodies_have_names():
+    with CollisionChecker() as checker:
+        box = checker.add_box([0.5, 0.0, 0.5], [0.1, 0.1, 0.1], name="the shelf")
+        other = checker.add_box([0.5, 0.3, 0.5], [0.1, 0.1, 0.1])
+        assert checker.body_name(box) == "the shelf"
+        assert checker.body_name(other) == f"box {other}"
+        assert checker.body_name(checker.table) == "the table"
+        assert checker.body_name(checker.robot) == "panda_link0"
+        assert checker.body_name(checker.robot, 3) == "panda_link4"
 
 
 # -- the cost ------------------------------------------------------------------------
