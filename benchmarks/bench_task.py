@@ -114,6 +114,8 @@ def summarise(rows: list[dict]) -> dict:
             "weighed_error_max_pct": float(weighed.max()),
             "transfer_clearance_min_mm": float(np.nanmin([r["transfer_clearance_mm"]
                                                           for r in rows])),
+            "transfers": int(np.sum(np.isfinite([r["transfer_clearance_mm"] for r in rows]))),
+            "guard_stops": sum("clearance guard" in (r["reason"] or "") for r in rows),
             "wall_median_s": float(np.median([r["wall_s"] for r in rows])),
             "sim_median_s": float(np.median([r["sim_s"] for r in rows]))}
 
@@ -145,11 +147,12 @@ class _Timed:
 def speed(runs: int) -> dict:
     """Wall / simulated time and the control period's cost over ``runs`` warm runs."""
     task.pick_and_place((0.5, -0.2), 1.0, seed=100)            # warm: checkpoints, caches
-    ratios, floors, periods, steps = [], [], [], []
+    ratios, floors, periods, steps, guarded = [], [], [], [], []
     for seed in range(runs):
         with (_Timed(pybullet, "stepSimulation") as step,
               _Timed(loop.RobotSoftware, "estimate") as estimate,
-              _Timed(loop.RobotSoftware, "command") as command):
+              _Timed(loop.RobotSoftware, "command") as command,
+              _Timed(collision.ClearanceGuard, "__call__") as guard):
             start = time.perf_counter()
             result = task.pick_and_place((0.5, -0.2), 1.0, seed=seed)
             wall = time.perf_counter() - start
@@ -157,13 +160,18 @@ def speed(runs: int) -> dict:
         floors.append(sum(step.wall_ns) * 1e-9 / result.sim_time_s)
         periods += [a + b for a, b in zip(estimate.cpu_ns, command.cpu_ns, strict=True)]
         steps += step.cpu_ns
+        guarded += guard.cpu_ns
     periods_us, steps_us = np.array(periods) * 1e-3, np.array(steps) * 1e-3
+    guarded_us = np.array(guarded) * 1e-3
     figures = {"runs": runs, "wall_over_sim_median": float(np.median(ratios)),
                "step_simulation_over_sim_median": float(np.median(floors)),
                "period_cpu_us_median": float(np.median(periods_us)),
                "period_cpu_us_p99": float(np.percentile(periods_us, 99)),
                "step_simulation_cpu_us_median": float(np.median(steps_us)),
-               "periods": len(periods)}
+               "periods": len(periods),
+               "guard_cpu_us_median": float(np.median(guarded_us)),
+               "guard_cpu_us_p99": float(np.percentile(guarded_us, 99)),
+               "guarded_periods": len(guarded)}
     print(f"speed: {runs} warm runs of the default pick and place")
     print(f"  wall / simulated time, median   {figures['wall_over_sim_median']:6.2f}  "
           f"(target <= 0.5; PyBullet's stepSimulation alone: "
@@ -171,7 +179,10 @@ def speed(runs: int) -> dict:
     print(f"  one control period, CPU [us]    median {figures['period_cpu_us_median']:6.0f} "
           f"(target <= 100), 99th percentile {figures['period_cpu_us_p99']:6.0f} "
           f"(target <= 300) over {len(periods)} periods; raw stepSimulation median "
-          f"{figures['step_simulation_cpu_us_median']:.0f}\n")
+          f"{figures['step_simulation_cpu_us_median']:.0f}")
+    print(f"  the clearance guard, CPU [us]   median {figures['guard_cpu_us_median']:6.0f}, "
+          f"99th percentile {figures['guard_cpu_us_p99']:6.0f}, in the "
+          f"{len(guarded)} periods of the planned motions (on top of the period's)\n")
     return figures
 
 
@@ -200,18 +211,19 @@ def main() -> None:
         summary[name] = summarise(config_rows)
     print(f"\n{'config':8s} {'success':>8s} {'place med':>10s} {'max':>7s} {'|dm| med':>9s} "
           f"{'<=5%':>6s} {'|dm| max':>9s} {'weighed:':>9s} {'<=5%':>5s} {'<=2%':>5s} "
-          f"{'max':>6s} {'clear min':>10s} {'wall med':>9s} {'sim med':>8s}")
+          f"{'max':>6s} {'clear min':>10s} {'guard':>6s} {'wall med':>9s} {'sim med':>8s}")
     for name, s in summary.items():
         print(f"{name:8s} {s['success_pct']:7.0f}% {s['placement_median_mm']:8.1f}mm "
               f"{s['placement_max_mm']:5.1f}mm {s['mass_error_median_pct']:8.1f}% "
               f"{s['mass_within_5pct']:5.0f}% {s['mass_error_max_pct']:8.1f}% "
               f"{'':9s} {s['weighed_within_5pct']:4.0f}% {s['weighed_within_2pct']:4.0f}% "
               f"{s['weighed_error_max_pct']:5.1f}% "
-              f"{s['transfer_clearance_min_mm']:8.1f}mm "
+              f"{s['transfer_clearance_min_mm']:8.1f}mm {s['guard_stops']:6d} "
               f"{s['wall_median_s']:8.1f}s {s['sim_median_s']:7.1f}s")
     print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s, "
           "the executed transfer >= 1 mm from any collision (the planner's margin: "
-          f"{1e3 * collision.DEFAULT_MARGIN:.0f} mm, around the reference)")
+          f"{1e3 * collision.DEFAULT_MARGIN:.0f} mm, around the reference; 'guard': runs "
+          "the clearance guard stopped)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)

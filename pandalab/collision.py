@@ -775,7 +775,9 @@ class ClearanceGuard:
     apart at :math:`q` (:math:`R_k` its lever arms), and is queried again only
     once that bound falls below ``floor``. A query looks up to ``look_ahead``
     beyond the floor, so a pair far from everything is queried once per
-    ``look_ahead`` of way, and the periods between cost a (P, 7) product.
+    ``look_ahead`` of way, and the periods between cost a (P, 7) product. With
+    a ``horizon``, the configuration the velocity leads to is watched the same
+    way beside the current one (each with bounds of its own).
 
     Parameters
     ----------
@@ -786,6 +788,8 @@ class ClearanceGuard:
         Clearance [m] below which :meth:`check` reports, in (0, 0.1].
     look_ahead : float
         How far beyond ``floor`` a query looks [m], in (0, 1].
+    horizon : float
+        How far ahead [s], in [0, 1], :meth:`check` also looks along the velocity.
     """
 
     def __init__(self, checker: CollisionChecker, floor: float, look_ahead: float = 0.05,
@@ -795,8 +799,9 @@ class ClearanceGuard:
         self.floor = as_positive(floor, "floor", 0.1)
         self.threshold = self.floor + as_positive(look_ahead, "look_ahead", 1.0)
         self.scene = checker._scene()
-        self.known = np.full(len(self.scene.pairs), -np.inf)
-        self.at = np.zeros((len(self.scene.pairs), robot.N_JOINTS))
+        # Bounds of the current configuration (row 0) and the one ahead (row 1).
+        self.known = np.full((2, len(self.scene.pairs)), -np.inf)
+        self.at = np.zeros((2, len(self.scene.pairs), robot.N_JOINTS))
         self.queries = 0
         self.tripped: tuple[float, str] | None = None
 
@@ -804,21 +809,22 @@ class ClearanceGuard:
         """None if every pair keeps ``floor`` at ``q`` (7,) [rad] and at ``q + horizon *
         dq``; else the smallest clearance found [m] (negative is penetration), and
         :attr:`tripped` says between which bodies."""
-        nearest = self._check(q)
+        nearest = self._check(q, 0)
         if nearest is None and dq is not None and self.horizon:
-            nearest = self._check(q + self.horizon * dq)
+            nearest = self._check(q + self.horizon * dq, 1)
         return nearest
 
-    def _check(self, q: np.ndarray) -> float | None:
-        bound = self.known - np.einsum("ij,ij->i", self.scene.arms, np.abs(q - self.at))
+    def _check(self, q: np.ndarray, row: int) -> float | None:
+        known, at = self.known[row], self.at[row]
+        bound = known - np.einsum("ij,ij->i", self.scene.arms, np.abs(q - at))
         near = np.flatnonzero(bound < self.floor)
         if len(near) == 0:
             return None
         checker, pairs, nearest, which = self.checker, self.scene.pairs, np.inf, 0
         checker._set_configuration(q)
         for k in near.tolist():
-            self.known[k] = d = checker._pair_distance(pairs[k], self.threshold)
-            self.at[k] = q
+            known[k] = d = checker._pair_distance(pairs[k], self.threshold)
+            at[k] = q
             if d < nearest:
                 nearest, which = d, k
         self.queries += len(near)

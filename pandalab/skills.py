@@ -312,8 +312,10 @@ class Skills:
             self.hold(PROTECTIVE_STOP)     # the reference stops where it was
             raise TaskAbortedError(f"stopped by the clearance guard in the {self.phase} "
                                    f"phase: {log.stopped}")
-        raise TaskAbortedError(f"{log.stopped}, in the {self.phase} phase (the motors "
-                               "saturated or the arm hit something)")
+        why = ("the motors saturated or the arm hit something" if guard is None else
+               f"a guarded motion allows {GUARDED_MAX_ERROR} rad: the motors saturated, the "
+               "arm hit something or it lags under a load its model lacks")
+        raise TaskAbortedError(f"{log.stopped}, in the {self.phase} phase ({why})")
 
     # -- the hand ----------------------------------------------------------------
     def grasp(self, width: float) -> None:

@@ -140,6 +140,21 @@ def test_a_run_that_stops_at_its_first_period_returns_its_reason(model):
     assert log.stopped.startswith("tracking lost at t = 0.000 s")
 
 
+def test_stop_if_ends_the_run_with_its_reason_and_the_time(model):
+    seen = []
+
+    def stop_after_ten(q, dq):
+        seen.append((q.copy(), dq.copy()))
+        return "enough" if len(seen) > 10 else None
+
+    with PandaSim(seed=3) as sim:
+        sim.reset(robot.Q_READY)
+        log = loop.run(sim, control.PD(), motion(), stop_if=stop_after_ten)
+    assert len(log.t) == 10 and len(seen) == 11
+    assert log.stopped == "enough, at t = 0.010 s (0.010 s into this motion)"
+    np.testing.assert_array_equal(seen[9][0], log.q_est[9])   # given the estimate
+
+
 def test_the_old_names_in_control_still_import():
     assert control.run is loop.run and control.RunLog is loop.RunLog
     assert control.first_reading is loop.first_reading

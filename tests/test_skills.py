@@ -8,6 +8,7 @@ from pandalab.dynamics import PandaModel
 from pandalab.errors import TaskAbortedError
 from pandalab.estimation import JointFilter
 from pandalab.sim import Faults, PandaSim
+from pandalab import skills as skills_module
 from pandalab.skills import Skills, _Piece
 
 
@@ -109,3 +110,46 @@ def test_a_weighing_far_off_the_configuration_asked_for_is_refused():
     with arm_skills() as skills:
         with pytest.raises(TaskAbortedError, match=r"mrad off the configuration to weigh at"):
             skills.weigh(at=skills.q_reference + 0.2, duration=0.1)
+
+
+def test_a_guarded_motion_stops_short_of_an_obstacle_the_plan_did_not_know():
+    """A block put where the hand passes after the path was made: the guard stops the
+    motion and the arm holds; the motion that ran, the simulator's, kept clear of it."""
+    swing, size = np.array([1.2, 0, 0, 0, 0, 0, 0]), (0.04, 0.04, 0.04)  # joint 1 [rad], [m]
+    with arm_skills() as skills:
+        q_a = skills.q_reference
+        q_b, middle = q_a + swing, kinematics.fk(q_a + swing / 2, "hand")[:3, 3]
+        skills.sim.add_obstacle(middle, size)
+        block = skills.checker.add_box(middle, size, name="the block")
+        reference = [q_a + s * (q_b - q_a) for s in np.linspace(0, 1, 50)]
+        assert skills.checker.distance(q_a) > 0.015
+        assert min(skills.checker.distance(q) for q in reference) < 0    # runs into it
+        skills.phase = "approach"
+        with pytest.raises(TaskAbortedError, match=r"^stopped by the clearance guard in the "
+                           r"approach phase: panda_\w+ and the block came \d\.\d mm apart in "
+                           r"the map, nearer than the guard's 5\.0 mm, at t = "):
+            skills.move([q_a, q_b], guarded=True)
+        (_, moving), (_, stop) = skills.log
+        assert moving.stopped and stop.stopped is None
+        assert len(stop.t) == int(round(skills_module.PROTECTIVE_STOP / 1e-3))
+        ran = np.vstack([moving.q, stop.q])
+        with collision.CollisionChecker(table=False) as exact:
+            exact.add_box(middle, size)
+            assert min(exact.distance(q) for q in ran[::5]) > 0.001
+        assert skills.checker.body_name(block) == "the block"
+
+
+def test_a_guarded_motion_allows_a_smaller_tracking_error():
+    """An arm too weak to hold itself (5 % of its torque) sags: a guarded motion gives
+    up at GUARDED_MAX_ERROR, not at the skills' own max_error."""
+    with arm_skills(max_error=0.25, faults=Faults(torque_scale=0.05)) as skills:
+        q = skills.q_reference
+        with pytest.raises(TaskAbortedError, match=r"tracking lost at .*: joint \d is "
+                                                   r"[+-]0\.05\d rad off"):
+            skills.move([q, q], guarded=True)
+
+
+def test_a_guard_above_the_maps_margin_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"guard_clearance = 0\.02 is outside \(0, 0\.01\]"):
+        with arm_skills(guard_clearance=0.02):
+            pass

@@ -55,6 +55,24 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
         task.transfer_clearance(ended_early)
 
 
+@pytest.mark.parametrize(("xy", "mass", "stop"), [
+    ((0.5826, -0.2233), 0.25, r"stopped by the clearance guard in the transfer phase: "
+                              r"\S+ and the wall came \d\.\d mm apart in the map"),
+    ((0.5274, -0.2943), 3.0, r"tracking lost at .*: joint \d is [+-]0\.\d+ rad off, in the "
+                             r"transfer phase"),
+])
+def test_an_arm_that_does_not_learn_the_load_is_stopped_before_the_wall(xy, mass, stop):
+    """Without adaptation the arm lags under the box: the guard stops the carry as it
+    nears the wall, or the lag itself stops it before it sets off (bench_task's
+    payload-free peer, runs 5 and 0: it ended both in the wall before the guard).
+    What ran kept clear of everything."""
+    result = task.pick_and_place(xy, mass, seed=5 if mass < 1 else 0, adaptive=False)
+    assert not result.success
+    assert re.match(stop, result.reason), result.reason
+    transferred = np.any(result.log.phase == task.PHASES.index("transfer"))
+    assert not transferred or task.transfer_clearance(result) > 0.001
+
+
 def test_the_rigid_law_and_the_tare_weigh_a_light_box_the_point_mass_law_misreads():
     """At 0.1 kg the hand's few mN m of moment weigh as much as the box. A point mass
     cannot produce a moment about the grasp point, so the point-mass law reads it as
