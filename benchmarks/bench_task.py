@@ -15,7 +15,11 @@ Targets (issue "The proofs cover the loop that runs ..."): with the learned
 model, the mass estimate within 2 % in every run over 0.1-3 kg, and within 5 % in
 >= 19 of 20 runs at 0.1 kg. Two estimates are printed: the adaptive law's (its
 mean over the carry, ``mass_estimate_kg``) and the tare of the joint torque
-sensors after the lift (``weighed_mass_kg``, :mod:`pandalab.weighing`).
+sensors after the lift (``weighed_mass_kg``, :mod:`pandalab.weighing`). And no
+executed planned motion (search, approach, transfer) within 1 mm of a collision
+(:func:`pandalab.task.executed_clearance`, the simulator's motion against the
+truth); they run under a :class:`pandalab.collision.ClearanceGuard`, whose stops
+are counted.
 
     python benchmarks/bench_task.py [--runs 20] [--configs learned true point fixed] [--mass KG]
 
@@ -32,7 +36,9 @@ in this process:
   (``RobotSoftware.estimate`` and ``command``: filter update and predict, the
   controller, the learned model through its cache), in the thread's CPU time over
   every period of the runs: median (target <= 100 us) and 99th percentile (target
-  <= 300 us), beside the raw ``stepSimulation`` call.
+  <= 300 us), beside the raw ``stepSimulation`` call;
+* the clearance guard's CPU time in each period of the planned motions, on top of
+  the period's.
 
 ``--configs`` with no names skips the sweep (``--record`` then writes
 ``bench_task_speed.json``).
@@ -76,8 +82,13 @@ def run_config(name: str, runs) -> list[dict]:
         start = time.perf_counter()
         result = task.pick_and_place(xy, mass, seed=seed, **CONFIGS[name])
         wall = time.perf_counter() - start
-        transferred = bool(np.any(result.log.phase == task.PHASES.index("transfer")))
-        clearance = task.transfer_clearance(result) if transferred else float("nan")
+        clearance = task.executed_clearance(result)
+        log = result.log
+        carried = np.flatnonzero(log.phase == task.PHASES.index("transfer"))
+        # The task restarts the law from the weighed mass if they disagree (a load
+        # change in the hand): never, in a sweep without faults.
+        restarted = bool(len(carried)) and bool(
+            abs(log.m_hat[carried[0]] - log.m_hat[carried[0] - 1]) > 1e-3)
         rows.append({"config": name, "seed": seed, "x": float(xy[0]), "y": float(xy[1]),
                      "mass": mass, "success": result.success, "reason": result.reason,
                      "placement_mm": 1e3 * result.placement_error_m,
@@ -86,12 +97,15 @@ def run_config(name: str, runs) -> list[dict]:
                      "weighed_error_pct": (float("nan") if result.weighed_mass_kg is None
                                            else 100 * (result.weighed_mass_kg - mass) / mass),
                      "sim_s": result.sim_time_s, "wall_s": wall,
-                     "transfer_clearance_mm": 1e3 * clearance})
+                     "transfer_clearance_mm": 1e3 * clearance.get("transfer", float("nan")),
+                     "clearance_mm": 1e3 * min(clearance.values()),
+                     "restarted_from_weighed": restarted})
         r = rows[-1]
         print(f"  {name:8s} seed {seed:2d} m {mass:4.2f} kg: "
               f"{'ok  ' if r['success'] else 'FAIL'} {r['placement_mm']:6.1f} mm, "
               f"mass {r['mass_error_pct']:+6.1f} % (weighed {r['weighed_error_pct']:+5.1f} %), "
-              f"clearance {r['transfer_clearance_mm']:4.1f} mm, "
+              f"clearance {r['clearance_mm']:4.1f} mm (transfer "
+              f"{r['transfer_clearance_mm']:4.1f}), "
               f"{r['sim_s']:4.1f} s sim in {r['wall_s']:4.1f} s"
               + ("" if r["success"] else f"  ({r['reason']})"), flush=True)
     return rows
@@ -115,7 +129,9 @@ def summarise(rows: list[dict]) -> dict:
             "transfer_clearance_min_mm": float(np.nanmin([r["transfer_clearance_mm"]
                                                           for r in rows])),
             "transfers": int(np.sum(np.isfinite([r["transfer_clearance_mm"] for r in rows]))),
+            "clearance_min_mm": float(min(r["clearance_mm"] for r in rows)),
             "guard_stops": sum("clearance guard" in (r["reason"] or "") for r in rows),
+            "restarts_from_weighed": sum(r["restarted_from_weighed"] for r in rows),
             "wall_median_s": float(np.median([r["wall_s"] for r in rows])),
             "sim_median_s": float(np.median([r["sim_s"] for r in rows]))}
 
@@ -211,19 +227,21 @@ def main() -> None:
         summary[name] = summarise(config_rows)
     print(f"\n{'config':8s} {'success':>8s} {'place med':>10s} {'max':>7s} {'|dm| med':>9s} "
           f"{'<=5%':>6s} {'|dm| max':>9s} {'weighed:':>9s} {'<=5%':>5s} {'<=2%':>5s} "
-          f"{'max':>6s} {'clear min':>10s} {'guard':>6s} {'wall med':>9s} {'sim med':>8s}")
+          f"{'max':>6s} {'clear min':>10s} {'transfer':>9s} {'guard':>6s} {'wall med':>9s} "
+          f"{'sim med':>8s}")
     for name, s in summary.items():
         print(f"{name:8s} {s['success_pct']:7.0f}% {s['placement_median_mm']:8.1f}mm "
               f"{s['placement_max_mm']:5.1f}mm {s['mass_error_median_pct']:8.1f}% "
               f"{s['mass_within_5pct']:5.0f}% {s['mass_error_max_pct']:8.1f}% "
               f"{'':9s} {s['weighed_within_5pct']:4.0f}% {s['weighed_within_2pct']:4.0f}% "
               f"{s['weighed_error_max_pct']:5.1f}% "
-              f"{s['transfer_clearance_min_mm']:8.1f}mm {s['guard_stops']:6d} "
+              f"{s['clearance_min_mm']:8.1f}mm {s['transfer_clearance_min_mm']:7.1f}mm "
+              f"{s['guard_stops']:6d} "
               f"{s['wall_median_s']:8.1f}s {s['sim_median_s']:7.1f}s")
     print("targets: success >= 95 %, placement median <= 5 mm, mass within 5 %, wall <= 10 s, "
-          "the executed transfer >= 1 mm from any collision (the planner's margin: "
-          f"{1e3 * collision.DEFAULT_MARGIN:.0f} mm, around the reference; 'guard': runs "
-          "the clearance guard stopped)")
+          "the executed planned motions (search, approach, transfer) >= 1 mm from any "
+          f"collision (the planner's margin: {1e3 * collision.DEFAULT_MARGIN:.0f} mm, around "
+          "the reference; 'guard': runs the clearance guard stopped)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rows": rows, "summary": summary}, f, indent=2)

@@ -13,7 +13,9 @@ edge at finitely many configurations (:mod:`pandalab.planning`, "How fine the
 edge resolution must be"). :meth:`CollisionChecker.edge_is_free` goes further:
 from the clearance at each checked configuration and such bounds, pair by pair,
 it certifies the whole straight edge between them (conservative advancement),
-with long steps where the arm is far from everything.
+with long steps where the arm is far from everything. :class:`ClearanceGuard`
+applies the same bounds to the motion that runs, one control period at a time,
+and reports the first configuration nearer the map than its floor.
 """
 
 from __future__ import annotations
@@ -803,12 +805,12 @@ class ClearanceGuard:
         self.known = np.full((2, len(self.scene.pairs)), -np.inf)
         self.at = np.zeros((2, len(self.scene.pairs), robot.N_JOINTS))
         self.queries = 0
-        self.tripped: tuple[float, str] | None = None
+        self.tripped: tuple[float, str, bool] | None = None
 
     def check(self, q: np.ndarray, dq: np.ndarray | None = None) -> float | None:
         """None if every pair keeps ``floor`` at ``q`` (7,) [rad] and at ``q + horizon *
         dq``; else the smallest clearance found [m] (negative is penetration), and
-        :attr:`tripped` says between which bodies."""
+        :attr:`tripped` says between which bodies, and whether ahead."""
         nearest = self._check(q, 0)
         if nearest is None and dq is not None and self.horizon:
             nearest = self._check(q + self.horizon * dq, 1)
@@ -831,15 +833,17 @@ class ClearanceGuard:
         if nearest >= self.floor:
             return None
         a, b = pairs[which][:2], pairs[which][2:]
-        self.tripped = (nearest, f"{checker.body_name(*a)} and {checker.body_name(*b)}")
+        self.tripped = (nearest, f"{checker.body_name(*a)} and {checker.body_name(*b)}",
+                        row == 1)
         return nearest
 
     def __call__(self, q: np.ndarray, dq: np.ndarray | None = None) -> str | None:
         """:meth:`check` as a reason to stop (for :func:`pandalab.loop.run`'s ``stop_if``)."""
         if self.check(q, dq) is None:
             return None
-        distance, bodies = self.tripped
-        return (f"{bodies} came {1e3 * distance:.1f} mm apart in the map, nearer than "
+        distance, bodies, ahead = self.tripped
+        when = f"would come, {self.horizon:g} s ahead," if ahead else "came"
+        return (f"{bodies} {when} {1e3 * distance:.1f} mm apart in the map, nearer than "
                 f"the guard's {1e3 * self.floor:.1f} mm")
 
 

@@ -149,7 +149,7 @@ def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
           clock: float | None = None) -> str | None:
     """Why the run must stop (tracking lost, or the arm at a joint limit), or None.
 
-    ``t`` is the time into this run [s], ``clock`` the simulator's (``sim.t``): a
+    ``t`` is the time into this motion [s], ``clock`` the simulator's (``sim.t``): a
     run is often one motion of many, and its own time alone does not say when.
     """
     values = q.tolist()
@@ -242,8 +242,9 @@ class RunLog:
 def run(sim, controller, trajectory, *, duration: float | None = None, joint_filter=None,
         truth=None, true_mass: float = 0.0,
         record: Callable[[], np.ndarray] | None = None,
-        max_error: float | None = None, stop_if: Callable[[np.ndarray, np.ndarray], str | None] | None = None,
-        torque_sensors: bool = False) -> RunLog:
+        max_error: float | None = None,
+        stop_if: Callable[[np.ndarray, np.ndarray], str | None] | None = None,
+        torque_sensors: bool = False, motion_start: float = 0.0) -> RunLog:
     """Track ``trajectory`` with ``controller`` on ``sim``, from the sim's current state.
 
     Each period: read the joints (noisy, as configured in ``sim``), pass the
@@ -285,6 +286,9 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         :class:`~pandalab.collision.ClearanceGuard`).
     torque_sensors : bool
         Keep the joint torque sensors' readings in ``RunLog.tau_J``.
+    motion_start : float
+        How far into its motion this run starts [s], for the time into the motion
+        that ``stopped`` gives (a motion run in pieces).
 
     Returns
     -------
@@ -306,11 +310,12 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         if reading is None and joint_filter is None and software.q is None:
             reading = first_reading(sim)
         q, dq = software.estimate(reading)
-        stopped = None if max_error is None else _lost(q, q_d[k], t[k], max_error,
+        into = motion_start + t[k]
+        stopped = None if max_error is None else _lost(q, q_d[k], into, max_error,
                                                        getattr(sim, "t", None))
         if not stopped and stop_if is not None:
             why = stop_if(q, dq)
-            stopped = why and f"{why}, at {_when(t[k], getattr(sim, 't', None))}"
+            stopped = why and f"{why}, at {_when(into, getattr(sim, 't', None))}"
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
                                      log["dq_est"], log["tau"], m_hat, V, _stack(recorded),

@@ -65,13 +65,15 @@ GUARD_HORIZON = 0.2
 """How far ahead [s] the guard also looks along the estimated velocity, so that a
 motion is stopped before, not at, the floor: the arm runs on for about this long
 while it stops (measured on the payload-free peer of bench_task, at up to 1 rad/s)."""
-GUARDED_MAX_ERROR = 0.05
+GUARDED_MAX_ERROR = 0.075
 """Estimated tracking error [rad] at which a guarded motion is given up. The guard
 checks the configurations the arm runs through, not the one a stop leaves it in:
 held at its reference, an arm that lags under a load it does not model sags from
-there again (the payload-free peer of bench_task, off by 0.05-0.16 rad, ended in
-the wall after the guard had stopped it). The adaptive pipelines' largest error in
-bench_task's planned motions is 0.026 rad (learned model) and 0.043 (true model)."""
+there again (the payload-free peer of bench_task, allowed 0.1 rad, ended two
+transfers in the wall after the guard had stopped them; allowed this, none came
+within 3 mm). The adaptive pipelines' largest error in bench_task's planned
+motions is 0.026 rad (learned model) and 0.043 (true model), and 0.053 in a
+transfer with a mass that doubled in the hand."""
 PROTECTIVE_STOP = 0.3
 """How long the arm holds its reference still after the guard stops a motion [s]."""
 
@@ -296,13 +298,14 @@ class Skills:
             if self.held_width is not None:
                 self._check_held()
 
-    def _run(self, traj, duration: float,
+    def _run(self, traj: _Piece, duration: float,
              guard: collision.ClearanceGuard | None = None) -> None:
         max_error = self.max_error if guard is None else min(self.max_error, GUARDED_MAX_ERROR)
         log = loop.run(self.sim, self.controller, traj, duration=duration,
                        joint_filter=self.joint_filter, record=self.record,
                        max_error=max_error, stop_if=guard,
-                       torque_sensors=self._sensing_torques)
+                       torque_sensors=self._sensing_torques,
+                       motion_start=traj.first * self.sim.dt)
         if len(log.t):
             self.log.append((self.phase, log))
         if not log.stopped:

@@ -109,6 +109,18 @@ RATED_PAYLOAD_MARGIN = 0.01
 refused, relative: the tare's error from 1 to 3 kg is below half of this
 (bench_task: 0.2 % at most), so a box at the rating is not refused for it."""
 
+LOAD_CHANGE_TOLERANCE = (0.1, 0.05)
+"""How far the adaptive estimate may differ from the weighed mass after the lift before
+the task takes the load as changed in the hand, relative and absolute [-, kg]: the
+estimate at the end of the lift is within 5 % for all but the lightest boxes
+(bench_task), and within a few hundredths of a kilogram for those."""
+
+
+def _load_changed(m_hat: float, weighed: float) -> bool:
+    relative, absolute = LOAD_CHANGE_TOLERANCE
+    return abs(m_hat - weighed) > relative * weighed + absolute
+
+
 PAYLOAD_LAWS = ("rigid", "point mass")
 """The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
 
@@ -464,7 +476,6 @@ class _PickAndPlace:
         self.found_at: tuple[int, int] | None = None
         self.mass_estimate = 0.0
         self.weighing: Weighing | None = None
-        self.hand_at_grasp: np.ndarray | None = None
 
     def close(self) -> None:
         self.sim.close()
@@ -536,10 +547,9 @@ class _PickAndPlace:
         self._enter("approach")
         self.skills.move(path, guarded=True)
         empty = self.skills.weigh()
+        self._enter("grasp")        # down to the box, unguarded: the fingers go round it
         descent = self.skills.straight(poses.grasp)
-        self._enter("grasp")
         self.skills.grasp(OBJECT_SIZE[1])
-        self.hand_at_grasp = kinematics.fk(self.joint_filter.q, "hand")
         self.controller.adapt = self.options.adaptive
         self._enter("lift")
         with _mass_alone(self.controller):
@@ -548,6 +558,11 @@ class _PickAndPlace:
         # The model's own gravity, not a cache's: the correction is a difference of
         # a few milliradians, below a cache's refresh distance.
         self.weighing = tare(loaded, empty, getattr(self.model, "model", self.model))
+        if self.options.adaptive and _load_changed(self.controller.m_hat,
+                                                   self.weighing.mass):
+            # The torque sensors weighed a load the law has not learned: it changed in
+            # the hand while the law paused. Carry on from what was weighed.
+            self.controller.m_hat = self.weighing.mass
         self.mass_estimate = self.controller.m_hat
         if self.weighing.mass > (1 + RATED_PAYLOAD_MARGIN) * self.options.rated_payload:
             self._put_back(poses.grasp)
@@ -591,16 +606,14 @@ class _PickAndPlace:
         self.skills.straight(poses.pre_place)
 
     def _carry_in_the_map(self) -> None:
-        """Attach the box to the hand in the map, where the hand took it: the camera's
-        estimate seen from the hand's estimated pose at the grasp, centred between
-        the fingers (which centre it as they close)."""
+        """Attach the estimated box, lifted by :data:`CLEARANCE`, to the hand in the map."""
+        T_hand = kinematics.fk(self.skills.q_reference, "hand")
+        box_id = self.checker.add_box(self.object_estimate + [0, 0, CLEARANCE], OBJECT_SIZE,
+                                      name="the object")
         T_box = np.eye(4)
-        T_box[:3, 3] = self.object_estimate
-        T_hand_box = np.linalg.inv(self.hand_at_grasp) @ T_box
-        T_hand_box[1, 3] = 0.0             # the fingers close along the hand's y axis
-        box_id = self.checker.add_box(self.object_estimate, OBJECT_SIZE, name="the object")
+        T_box[:3, 3] = self.object_estimate + [0.0, 0.0, CLEARANCE]
         self.checker.fingers = OBJECT_SIZE[1] / 2
-        self.checker.attach(box_id, T_hand_box)
+        self.checker.attach(box_id, np.linalg.inv(T_hand) @ T_box)
 
 
 # -- the record ----------------------------------------------------------------------
@@ -733,41 +746,78 @@ def _arm_model(name: str, joint_filter: str):
     return control.CachedModel(pretrained.load(), first_order=joint_filter == "ekf")
 
 
-def transfer_clearance(result: PickPlaceResult, max_distance: float = 0.2) -> float:
-    """Smallest distance [m], along the executed transfer, between the bodies the
-    planner kept apart: the arm, the object in the hand, the table and the wall.
+GUARDED_PHASES = ("search", "approach", "transfer")
+"""The phases whose motions are planned in the map and run under the clearance guard."""
 
-    The planner keeps its margin around the *reference*; the arm follows it with a
-    tracking error, so what counts is the motion that ran. This re-checks it: the
-    simulator's joint angles at every control period of the transfer (the motion
-    planned around the wall, object in hand), with the object held where the
-    simulator held it (its pose in the hand at the start of the transfer), in a
-    :class:`~pandalab.collision.CollisionChecker` with no margin: self-collision,
-    arm and object against the table and the wall. Negative is penetration.
+
+def executed_clearance(result: PickPlaceResult, phases: tuple[str, ...] = GUARDED_PHASES,
+                       max_distance: float = 0.2) -> dict[str, float]:
+    """Smallest distance [m], along each of ``phases`` as it ran, between the bodies
+    the planner kept apart: the arm, the object, the table and the wall.
+
+    The planner keeps its margin around the *reference*, and the guard around the
+    estimate in the robot's map; the arm runs neither exactly, so what counts is
+    the motion that ran. This re-checks it against the truth, in a
+    :class:`~pandalab.collision.CollisionChecker` with no margin (self-collision,
+    arm and object against the table and the wall): the simulator's joint angles
+    at every control period of the phase; the fingers open as wide as they were
+    (or as they closed on the object); the object standing where the simulator
+    put it, or in the transfer held where the simulator held it (its pose in the
+    hand at the transfer's start). Negative is penetration. Phases that did not
+    run are left out.
+
+    Raises
+    ------
+    ValueError
+        If ``phases`` names a phase that is not one of :data:`GUARDED_PHASES`.
+    """
+    unknown = sorted(set(phases) - set(GUARDED_PHASES))
+    if unknown:
+        raise ValueError(f"phases = {unknown} are not among the guarded phases "
+                         f"{GUARDED_PHASES}")
+    log = result.log
+    out = {}
+    for phase in phases:
+        rows = np.flatnonzero(log.phase == PHASES.index(phase))
+        if len(rows):
+            out[phase] = _phase_clearance(log, rows, phase == "transfer", max_distance)
+    return out
+
+
+def _phase_clearance(log: TaskLog, rows: np.ndarray, held: bool, max_distance: float) -> float:
+    """Smallest distance along ``rows`` of ``log``, the object held or standing."""
+    from scipy.spatial.transform import Rotation
+
+    first = rows[0]
+    with collision.CollisionChecker(margin=0.0) as checker:
+        checker.add_box(WALL_CENTRE, WALL_SIZE)
+        box = checker.add_box(log.object_position[first], OBJECT_SIZE,
+                              log.object_quaternion[first])
+        # Held: as they closed on the box; else their widest in the phase (open).
+        opening = log.fingers[first] if held else log.fingers[rows].max()
+        checker.fingers = min(float(opening), robot.FINGER_OPENING_MAX)
+        if held:
+            T_box = np.eye(4)
+            T_box[:3, :3] = Rotation.from_quat(log.object_quaternion[first]).as_matrix()
+            T_box[:3, 3] = log.object_position[first]
+            checker.attach(box, np.linalg.inv(kinematics.fk(log.q[first], "hand")) @ T_box)
+        return min(checker.distance(log.q[k], max_distance) for k in rows)
+
+
+def transfer_clearance(result: PickPlaceResult, max_distance: float = 0.2) -> float:
+    """:func:`executed_clearance` of the transfer [m]: the executed carry, the object
+    held where the simulator held it.
 
     Raises
     ------
     ValueError
         If the run ended before its transfer.
     """
-    log = result.log
-    rows = np.flatnonzero(log.phase == PHASES.index("transfer"))
-    if len(rows) == 0:
+    clearance = executed_clearance(result, ("transfer",), max_distance)
+    if "transfer" not in clearance:
         raise ValueError("the run has no transfer phase (it ended before: "
                          f"{result.reason})")
-    from scipy.spatial.transform import Rotation
-
-    first = rows[0]
-    T_box = np.eye(4)
-    T_box[:3, :3] = Rotation.from_quat(log.object_quaternion[first]).as_matrix()
-    T_box[:3, 3] = log.object_position[first]
-    with collision.CollisionChecker(margin=0.0) as checker:
-        checker.add_box(WALL_CENTRE, WALL_SIZE)
-        held = checker.add_box(log.object_position[first], OBJECT_SIZE,
-                               log.object_quaternion[first])
-        checker.fingers = float(log.fingers[first])
-        checker.attach(held, np.linalg.inv(kinematics.fk(log.q[first], "hand")) @ T_box)
-        return min(checker.distance(log.q[k], max_distance) for k in rows)
+    return clearance["transfer"]
 
 
 def pick_and_place(object_xy, object_mass: float, seed: int = 0, *,

@@ -191,6 +191,9 @@ def test_the_guard_looks_ahead_along_the_velocity_and_names_the_bodies():
             guard = collision.ClearanceGuard(checker, 0.005, horizon=horizon)
             velocity = (path[1] - path[0]) / 0.01        # one step per 10 ms
             first[horizon] = next(k for k, q in enumerate(path) if guard(q, velocity))
+            assert guard.tripped[2] == (horizon > 0)          # found ahead, or where it is
+            assert ("would come, 0.2 s ahead," in guard(path[first[horizon]], velocity)) == (
+                horizon > 0)
             assert guard.tripped[1] in {f"panda_{link} and the wall"
                                         for link in ("hand", "leftfinger", "rightfinger",
                                                      "link7", "link6", "link5")}

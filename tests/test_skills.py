@@ -1,14 +1,15 @@
 import contextlib
+import re
 
 import numpy as np
 import pytest
 
 from pandalab import collision, control, kinematics, loop, robot, trajectory
+from pandalab import skills as skills_module
 from pandalab.dynamics import PandaModel
 from pandalab.errors import TaskAbortedError
 from pandalab.estimation import JointFilter
 from pandalab.sim import Faults, PandaSim
-from pandalab import skills as skills_module
 from pandalab.skills import Skills, _Piece
 
 
@@ -126,8 +127,9 @@ def test_a_guarded_motion_stops_short_of_an_obstacle_the_plan_did_not_know():
         assert min(skills.checker.distance(q) for q in reference) < 0    # runs into it
         skills.phase = "approach"
         with pytest.raises(TaskAbortedError, match=r"^stopped by the clearance guard in the "
-                           r"approach phase: panda_\w+ and the block came \d\.\d mm apart in "
-                           r"the map, nearer than the guard's 5\.0 mm, at t = "):
+                           r"approach phase: panda_\w+ and the block (came|would come, "
+                           r"0\.2 s ahead,) \d\.\d mm apart in the map, nearer than the "
+                           r"guard's 5\.0 mm, at t = "):
             skills.move([q_a, q_b], guarded=True)
         (_, moving), (_, stop) = skills.log
         assert moving.stopped and stop.stopped is None
@@ -145,7 +147,7 @@ def test_a_guarded_motion_allows_a_smaller_tracking_error():
     with arm_skills(max_error=0.25, faults=Faults(torque_scale=0.05)) as skills:
         q = skills.q_reference
         with pytest.raises(TaskAbortedError, match=r"tracking lost at .*: joint \d is "
-                                                   r"[+-]0\.05\d rad off"):
+                                                   r"[+-]0\.07\d rad off"):
             skills.move([q, q], guarded=True)
 
 
@@ -153,3 +155,15 @@ def test_a_guard_above_the_maps_margin_is_refused_by_name():
     with pytest.raises(ValueError, match=r"guard_clearance = 0\.02 is outside \(0, 0\.01\]"):
         with arm_skills(guard_clearance=0.02):
             pass
+
+
+def test_a_motion_in_pieces_that_stops_gives_the_time_into_the_whole_motion():
+    """With an object held a motion runs in 0.1 s pieces; the reason's time into the
+    motion counts from the motion's start, not the piece's."""
+    with arm_skills(max_error=0.25, faults=Faults(torque_scale=0.2)) as skills:
+        skills.held_width = 0.0                 # the grip check runs and never fails
+        with pytest.raises(TaskAbortedError) as stopped:
+            skills.hold(2.0)
+        into = float(re.search(r"\(([\d.]+) s into this motion\)", str(stopped.value))[1])
+        ran = sum(len(log.t) for _, log in skills.log) * skills.sim.dt
+        assert len(skills.log) > 1 and into == pytest.approx(ran, abs=1.5e-3)

@@ -47,8 +47,13 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
     assert result.placement_error_m < 0.005
     assert abs(result.mass_estimate_kg - mass) < 0.05 * mass
     assert np.abs(result.log.q - result.log.q_d).max() < task.MAX_TRACKING_ERROR
-    # The planner's margin is around the reference; the motion that ran keeps clear too.
-    assert task.transfer_clearance(result) > 0.001
+    # The planner's margin is around the reference; the motions that ran kept clear too.
+    clearance = task.executed_clearance(result)
+    assert list(clearance) == list(task.GUARDED_PHASES)
+    assert min(clearance.values()) > 0.001
+    assert task.transfer_clearance(result) == clearance["transfer"]
+    with pytest.raises(ValueError, match=r"phases = \['lift'\] are not among the guarded"):
+        task.executed_clearance(result, ("transfer", "lift"))
     ended_early = dataclasses.replace(result, log=dataclasses.replace(
         result.log, phase=np.zeros_like(result.log.phase)))     # as if still searching
     with pytest.raises(ValueError, match="no transfer phase"):
@@ -57,7 +62,8 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
 
 @pytest.mark.parametrize(("xy", "mass", "stop"), [
     ((0.5826, -0.2233), 0.25, r"stopped by the clearance guard in the transfer phase: "
-                              r"\S+ and the wall came \d\.\d mm apart in the map"),
+                              r"\S+ and the wall (came|would come, 0\.2 s ahead,) "
+                              r"\d\.\d mm apart in the map"),
     ((0.5274, -0.2943), 3.0, r"tracking lost at .*: joint \d is [+-]0\.\d+ rad off, in the "
                              r"transfer phase"),
 ])
@@ -69,8 +75,7 @@ def test_an_arm_that_does_not_learn_the_load_is_stopped_before_the_wall(xy, mass
     result = task.pick_and_place(xy, mass, seed=5 if mass < 1 else 0, adaptive=False)
     assert not result.success
     assert re.match(stop, result.reason), result.reason
-    transferred = np.any(result.log.phase == task.PHASES.index("transfer"))
-    assert not transferred or task.transfer_clearance(result) > 0.001
+    assert min(task.executed_clearance(result).values()) > 0.001
 
 
 def test_the_rigid_law_and_the_tare_weigh_a_light_box_the_point_mass_law_misreads():
@@ -216,12 +221,26 @@ def test_lost_camera_frames_are_counted_and_the_run_goes_on(monkeypatch):
     assert result.faults.frames_occluded == 0 and result.found_at is not None
 
 
-def test_the_estimate_follows_a_mass_change_in_the_hand():
+def test_a_mass_change_in_the_hand_is_weighed_and_the_estimate_restarts_from_it():
+    """The mass changes while the law pauses for the weighing: the tare disagrees with
+    the law's 1 kg by more than LOAD_CHANGE_TOLERANCE, and the carry starts from the
+    weighed 2 kg (from 1 kg the arm lags past GUARDED_MAX_ERROR in the transfer)."""
     result = task.pick_and_place((0.5, -0.2), 1.0, seed=0, model="true",
                                  faults=Faults(mass_change=(0.5, 2.0)))
     assert result.success, result.reason
     assert result.faults.mass_changed_at is not None
-    assert abs(result.mass_estimate_kg - 2.0) < 0.02    # the mean restarted with the change
+    log = result.log
+    transfer = np.flatnonzero(log.phase == task.PHASES.index("transfer"))[0]
+    assert abs(log.m_hat[transfer - 1] - 1.0) < 0.05              # the law: 1 kg
+    assert log.m_hat[transfer] == pytest.approx(result.weighed_mass_kg, abs=1e-3)
+    assert abs(result.weighed_mass_kg - 2.0) < 0.02
+    assert abs(result.mass_estimate_kg - 2.0) < 0.02
+
+
+def test_an_estimate_within_its_tolerance_of_the_weighed_mass_is_kept():
+    relative, absolute = task.LOAD_CHANGE_TOLERANCE
+    assert not task._load_changed(0.1 + absolute * 0.99, 0.1)
+    assert task._load_changed(3.0 * (1 - relative) - absolute * 1.01, 3.0)
 
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
