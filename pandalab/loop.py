@@ -168,7 +168,7 @@ def _lost(q: np.ndarray, q_d: np.ndarray, t: float, max_error: float,
 
 
 def _when(t: float, clock: float | None) -> str:
-    """A time into this run [s] in words, with the simulator's clock when known."""
+    """A time into this motion [s] in words, with the simulator's clock when known."""
     return f"t = {t:.3f} s" if clock is None else f"t = {clock:.3f} s ({t:.3f} s into this motion)"
 
 

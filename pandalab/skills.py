@@ -63,8 +63,9 @@ held box's pose in the hand (from the camera's estimate, 1-3 mm off), the
 estimate's own error, and the way the arm goes on while it stops."""
 GUARD_HORIZON = 0.2
 """How far ahead [s] the guard also looks along the estimated velocity, so that a
-motion is stopped before, not at, the floor: the arm runs on for about this long
-while it stops (measured on the payload-free peer of bench_task, at up to 1 rad/s)."""
+motion is stopped before, not at, the floor: the arm runs on while it stops (looking
+0.1 s ahead, the payload-free peer of bench_task, at up to 1 rad/s, still ended a
+transfer in the wall after the guard had stopped it)."""
 GUARDED_MAX_ERROR = 0.075
 """Estimated tracking error [rad] at which a guarded motion is given up. The guard
 checks the configurations the arm runs through, not the one a stop leaves it in:
@@ -103,7 +104,8 @@ class Skills:
     ik_attempts : int
         IK solutions tried before :meth:`ik` fails.
     max_error : float
-        Estimated tracking error at which a motion is given up [rad].
+        Estimated tracking error at which a motion is given up [rad] (a guarded one
+        at :data:`GUARDED_MAX_ERROR` at most).
     grip_check_period : float
         How often the fingers are checked while an object is held [s], at least ``sim.dt``.
     guard_clearance : float
@@ -310,7 +312,6 @@ class Skills:
             self.log.append((self.phase, log))
         if not log.stopped:
             return
-        # its t is the simulator's clock: time since the run began
         if guard is not None and guard.tripped is not None:
             self.hold(PROTECTIVE_STOP)     # the reference stops where it was
             raise TaskAbortedError(f"stopped by the clearance guard in the {self.phase} "

@@ -22,11 +22,14 @@ A run is a script of the phases in :data:`PHASES` written in the arm's motion
 skills (:class:`pandalab.skills.Skills`: ik, plan, move, straight, hold, weigh,
 grasp, release), with its grasp and place poses from :func:`keyframes`, a pure function
 of the object's estimate; the phase timings and the log are kept apart from both.
+The motions of :data:`GUARDED_PHASES` run under a clearance guard on the robot's
+map, and :func:`executed_clearance` re-checks what they did against the truth.
 
 Failures end in the result, with a reason: the object not found, no plan, a grasp
 that closed on nothing, a weighed mass above the rated payload (the object is
 put back down), the object lost on the way, tracking lost (with the phase, and
-the time on the simulator's clock, which starts with the run).
+the time on the simulator's clock, which starts with the run), a motion stopped by
+the guard short of a collision (with the two bodies).
 """
 
 from __future__ import annotations
@@ -747,7 +750,9 @@ def _arm_model(name: str, joint_filter: str):
 
 
 GUARDED_PHASES = ("search", "approach", "transfer")
-"""The phases whose motions are planned in the map and run under the clearance guard."""
+"""The phases whose motions run under the clearance guard: the paths planned in the map
+and the small moves around a search view. The others go to or from contact (down
+to the box and up with it, down to the table, away from the box)."""
 
 
 def executed_clearance(result: PickPlaceResult, phases: tuple[str, ...] = GUARDED_PHASES,
