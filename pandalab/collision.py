@@ -768,18 +768,22 @@ class ClearanceGuard:
 
     The planner keeps its margin around the reference; the arm runs the reference
     plus its tracking error. A guard checks the motion that runs, one estimated
-    configuration per control period, as :meth:`CollisionChecker.edge_is_free`
-    checks an edge: pair :math:`k` last queried at :math:`q_k` (distance
-    :math:`d_k`) is at least
+    configuration per control period, with the lever-arm bounds of
+    :meth:`CollisionChecker.edge_is_free`: pair :math:`k`, last measured at
+    :math:`q_k` (distance :math:`d_k`), is at least
 
-    .. math:: d_k - R_k^\top |q - q_k|
+    .. math:: d_k - R_k^\top |q - q_k| \;\ge\; d_k - R_k^\top |q_a - q_k|
+              - R_k^\top |q - q_a|
 
-    apart at :math:`q` (:math:`R_k` its lever arms), and is queried again only
-    once that bound falls below ``floor``. A query looks up to ``look_ahead``
-    beyond the floor, so a pair far from everything is queried once per
-    ``look_ahead`` of way, and the periods between cost a (P, 7) product. With
-    a ``horizon``, the configuration the velocity leads to is watched the same
-    way beside the current one (each with bounds of its own).
+    apart at :math:`q` (:math:`R_k` its lever arms, :math:`q_a` the configuration
+    of the last measurement of any pair), and is measured again only once that
+    bound falls below ``floor``. A period costs one (P, 7) matrix-vector product,
+    or a 7-vector dot product while even the largest lever arms leave every pair
+    above the floor. A measurement looks up to ``look_ahead`` beyond the floor,
+    so a pair far from everything is measured once per ``look_ahead`` of way.
+    With a ``horizon``, the configuration the velocity leads to is watched the
+    same way beside the current one (with bounds of its own). ``check(q)`` is
+    None exactly when every pair keeps the floor at ``q`` (for Bullet's distances).
 
     Parameters
     ----------
@@ -789,21 +793,22 @@ class ClearanceGuard:
     floor : float
         Clearance [m] below which :meth:`check` reports, in (0, 0.1].
     look_ahead : float
-        How far beyond ``floor`` a query looks [m], in (0, 1].
+        How far beyond ``floor`` a measurement looks [m], in (0, 1].
     horizon : float
         How far ahead [s], in [0, 1], :meth:`check` also looks along the velocity.
     """
 
-    def __init__(self, checker: CollisionChecker, floor: float, look_ahead: float = 0.05,
+    def __init__(self, checker: CollisionChecker, floor: float, look_ahead: float = 0.1,
                  horizon: float = 0.0):
         self.checker = checker
         self.horizon = as_positive(horizon, "horizon", 1.0, allow_zero=True)
         self.floor = as_positive(floor, "floor", 0.1)
         self.threshold = self.floor + as_positive(look_ahead, "look_ahead", 1.0)
         self.scene = checker._scene()
-        # Bounds of the current configuration (row 0) and the one ahead (row 1).
-        self.known = np.full((2, len(self.scene.pairs)), -np.inf)
-        self.at = np.zeros((2, len(self.scene.pairs), robot.N_JOINTS))
+        self._largest_arms = self.scene.arms.max(axis=0)
+        # The current configuration (0) and the one ahead (1), each with its own
+        # measurements, anchor and slack (the bound's room above the floor at the anchor).
+        self._watches = [_Watch(len(self.scene.pairs)) for _ in range(2)]
         self.queries = 0
         self.tripped: tuple[float, str, bool] | None = None
 
@@ -817,19 +822,22 @@ class ClearanceGuard:
         return nearest
 
     def _check(self, q: np.ndarray, row: int) -> float | None:
-        known, at = self.known[row], self.at[row]
-        bound = known - np.einsum("ij,ij->i", self.scene.arms, np.abs(q - at))
-        near = np.flatnonzero(bound < self.floor)
+        watch, arms = self._watches[row], self.scene.arms
+        way = np.abs(q - watch.anchor)
+        if self._largest_arms @ way < watch.least_slack:
+            return None
+        near = np.flatnonzero(arms @ way >= watch.slack)
         if len(near) == 0:
             return None
         checker, pairs, nearest, which = self.checker, self.scene.pairs, np.inf, 0
         checker._set_configuration(q)
         for k in near.tolist():
-            known[k] = d = checker._pair_distance(pairs[k], self.threshold)
-            at[k] = q
+            watch.known[k] = d = checker._pair_distance(pairs[k], self.threshold)
+            watch.at[k] = q
             if d < nearest:
                 nearest, which = d, k
         self.queries += len(near)
+        watch.anchor_at(q, arms, self.floor)
         if nearest >= self.floor:
             return None
         a, b = pairs[which][:2], pairs[which][2:]
@@ -845,6 +853,23 @@ class ClearanceGuard:
         when = f"would come, {self.horizon:g} s ahead," if ahead else "came"
         return (f"{bodies} {when} {1e3 * distance:.1f} mm apart in the map, nearer than "
                 f"the guard's {1e3 * self.floor:.1f} mm")
+
+
+class _Watch:
+    """One watched configuration's measurements: pair ``k`` was ``known[k]`` apart at
+    ``at[k]``; ``slack[k]`` is its bound's room above the floor at ``anchor``."""
+
+    def __init__(self, pairs: int):
+        self.known = np.full(pairs, -np.inf)
+        self.at = np.zeros((pairs, robot.N_JOINTS))
+        self.anchor = np.zeros(robot.N_JOINTS)
+        self.slack = np.full(pairs, -np.inf)
+        self.least_slack = -np.inf
+
+    def anchor_at(self, q: np.ndarray, arms: np.ndarray, floor: float) -> None:
+        self.anchor = q.copy()
+        self.slack = self.known - floor - np.einsum("ij,ij->i", arms, np.abs(q - self.at))
+        self.least_slack = float(self.slack.min())
 
 
 def _flatten(aabb) -> tuple[float, ...]:
