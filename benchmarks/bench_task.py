@@ -98,7 +98,7 @@ def run_config(name: str, runs) -> list[dict]:
                                            else 100 * (result.weighed_mass_kg - mass) / mass),
                      "sim_s": result.sim_time_s, "wall_s": wall,
                      "transfer_clearance_mm": 1e3 * clearance.get("transfer", float("nan")),
-                     "clearance_mm": 1e3 * min(clearance.values()),
+                     "clearance_mm": 1e3 * min(clearance.values(), default=float("nan")),
                      "restarted_from_weighed": restarted})
         r = rows[-1]
         print(f"  {name:8s} seed {seed:2d} m {mass:4.2f} kg: "
@@ -129,7 +129,7 @@ def summarise(rows: list[dict]) -> dict:
             "transfer_clearance_min_mm": float(np.nanmin([r["transfer_clearance_mm"]
                                                           for r in rows])),
             "transfers": int(np.sum(np.isfinite([r["transfer_clearance_mm"] for r in rows]))),
-            "clearance_min_mm": float(min(r["clearance_mm"] for r in rows)),
+            "clearance_min_mm": float(np.nanmin([r["clearance_mm"] for r in rows])),
             "guard_stops": sum("clearance guard" in (r["reason"] or "") for r in rows),
             "restarts_from_weighed": sum(r["restarted_from_weighed"] for r in rows),
             "wall_median_s": float(np.median([r["wall_s"] for r in rows])),

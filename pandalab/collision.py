@@ -782,8 +782,9 @@ class ClearanceGuard:
     above the floor. A measurement looks up to ``look_ahead`` beyond the floor,
     so a pair far from everything is measured once per ``look_ahead`` of way.
     With a ``horizon``, the configuration the velocity leads to is watched the
-    same way beside the current one (with bounds of its own). ``check(q)`` is
-    None exactly when every pair keeps the floor at ``q`` (for Bullet's distances).
+    same way beside the current one (with bounds of its own). ``check(q, dq)`` is
+    None exactly when every pair keeps the floor at ``q`` and, with a horizon, at
+    ``q + horizon * dq`` (for Bullet's distances).
 
     Parameters
     ----------
@@ -812,10 +813,22 @@ class ClearanceGuard:
         self.queries = 0
         self.tripped: tuple[float, str, bool] | None = None
 
-    def check(self, q: np.ndarray, dq: np.ndarray | None = None) -> float | None:
+    def check(self, q, dq=None) -> float | None:
         """None if every pair keeps ``floor`` at ``q`` (7,) [rad] and at ``q + horizon *
-        dq``; else the smallest clearance found [m] (negative is penetration), and
-        :attr:`tripped` says between which bodies, and whether ahead."""
+        dq`` (``dq`` [rad/s]); else the smallest clearance found [m] (negative is
+        penetration), and :attr:`tripped` says between which bodies, and whether ahead.
+
+        Raises
+        ------
+        ValueError
+            If ``q`` or ``dq`` is not a finite 7-vector.
+        """
+        q = as_vector(q, "q", robot.N_JOINTS)
+        dq = None if dq is None else as_vector(dq, "dq", robot.N_JOINTS)
+        return self._checked(q, dq)
+
+    def _checked(self, q: np.ndarray, dq: np.ndarray | None) -> float | None:
+        self.tripped = None
         nearest = self._check(q, 0)
         if nearest is None and dq is not None and self.horizon:
             nearest = self._check(q + self.horizon * dq, 1)
@@ -846,8 +859,9 @@ class ClearanceGuard:
         return nearest
 
     def __call__(self, q: np.ndarray, dq: np.ndarray | None = None) -> str | None:
-        """:meth:`check` as a reason to stop (for :func:`pandalab.loop.run`'s ``stop_if``)."""
-        if self.check(q, dq) is None:
+        """:meth:`check` as a reason to stop (for :func:`pandalab.loop.run`'s ``stop_if``,
+        which passes its own finite estimates: unchecked)."""
+        if self._checked(q, dq) is None:
             return None
         distance, bodies, ahead = self.tripped
         when = f"would come, {self.horizon:g} s ahead," if ahead else "came"

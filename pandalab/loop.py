@@ -277,8 +277,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
         Stop when the estimated tracking error of any joint exceeds this [rad],
         or a joint is past its limit (the log then ends there and says why in
         ``stopped``, with the time on the simulator's clock ``sim.t`` and into
-        this run): a controller that has lost the reference should not drive
-        the arm on.
+        the motion, ``motion_start`` included): a controller that has lost the
+        reference should not drive the arm on.
     stop_if : callable, optional
         Called with the estimated configuration and velocity each period, after the
         ``max_error`` check: a string it returns stops the run as ``max_error``
@@ -315,7 +315,8 @@ def run(sim, controller, trajectory, *, duration: float | None = None, joint_fil
                                                        getattr(sim, "t", None))
         if not stopped and stop_if is not None:
             why = stop_if(q, dq)
-            stopped = why and f"{why}, at {_when(into, getattr(sim, 't', None))}"
+            if why is not None:
+                stopped = f"{why}, at {_when(into, getattr(sim, 't', None))}"
         if stopped:
             return _truncated(RunLog(t, log["q"], log["dq"], q_d, dq_d, log["q_est"],
                                      log["dq_est"], log["tau"], m_hat, V, _stack(recorded),

@@ -73,8 +73,9 @@ held at its reference, an arm that lags under a load it does not model sags from
 there again (the payload-free peer of bench_task, allowed 0.1 rad, ended two
 transfers in the wall after the guard had stopped them; allowed this, none came
 within 3 mm). The adaptive pipelines' largest error in bench_task's planned
-motions is 0.026 rad (learned model) and 0.043 (true model), and 0.053 in a
-transfer with a mass that doubled in the hand."""
+motions is 0.026 rad (learned model) and 0.043 (true model); 0.053 in a transfer
+with a mass that doubled in the hand, restarted from the weighed mass (at 0.05 rad
+it was given up)."""
 PROTECTIVE_STOP = 0.3
 """How long the arm holds its reference still after the guard stops a motion [s]."""
 
@@ -109,7 +110,8 @@ class Skills:
     grip_check_period : float
         How often the fingers are checked while an object is held [s], at least ``sim.dt``.
     guard_clearance : float
-        Clearance in the map [m] at which a guarded motion stops, in (0, ``checker.margin``].
+        Clearance in the map [m] at which a guarded motion stops, in (0, 0.1], and
+        at most the map's margin when a motion is guarded.
 
     Attributes
     ----------
@@ -150,7 +152,7 @@ class Skills:
         self.max_error = as_positive(max_error, "max_error")
         self.grip_check_period = as_float_in(grip_check_period, "grip_check_period", sim.dt,
                                              np.inf, "s")
-        self.guard_clearance = as_positive(guard_clearance, "guard_clearance", checker.margin)
+        self.guard_clearance = as_positive(guard_clearance, "guard_clearance", 0.1)
         self.phase = ""
         self.log: list[tuple[str, loop.RunLog]] = []
         self.held_width: float | None = None
@@ -208,9 +210,11 @@ class Skills:
 
         ``guarded``: a path free in the map (:meth:`plan`) is run under a
         :class:`~pandalab.collision.ClearanceGuard`: should the arm come within
-        :attr:`guard_clearance` of a collision in the map, the reference stops, the
-        arm holds it for :data:`PROTECTIVE_STOP`, and the skill
-        raises :class:`~pandalab.errors.TaskAbortedError` naming the two bodies.
+        :attr:`guard_clearance` of a collision in the map, where it is or where
+        its velocity leads within :data:`GUARD_HORIZON`, the reference stops, the
+        arm holds it for :data:`PROTECTIVE_STOP`, and the skill raises
+        :class:`~pandalab.errors.TaskAbortedError` naming the two bodies. A
+        guarded motion also gives up at :data:`GUARDED_MAX_ERROR`.
         """
         self.follow(trajectory.time_parameterize(
             path, scale=self.speed if speed is None else speed), guarded=guarded)
@@ -293,12 +297,19 @@ class Skills:
         dt = self.sim.dt
         steps = int(round((traj.duration + hold) / dt))
         piece = steps if self.held_width is None else int(round(self.grip_check_period / dt))
-        guard = (collision.ClearanceGuard(self.checker, self.guard_clearance,
-                                          horizon=GUARD_HORIZON) if guarded else None)
+        guard = self._guard() if guarded else None
         for first in range(0, steps, piece):
             self._run(_Piece(traj, first, dt), min(piece, steps - first) * dt, guard)
             if self.held_width is not None:
                 self._check_held()
+
+    def _guard(self) -> collision.ClearanceGuard:
+        if self.guard_clearance > self.checker.margin:
+            raise ValueError(f"guard_clearance = {self.guard_clearance} m is above the "
+                             f"map's margin of {self.checker.margin} m: a planned path "
+                             "would stop the guard at once")
+        return collision.ClearanceGuard(self.checker, self.guard_clearance,
+                                        horizon=GUARD_HORIZON)
 
     def _run(self, traj: _Piece, duration: float,
              guard: collision.ClearanceGuard | None = None) -> None:
@@ -313,9 +324,12 @@ class Skills:
         if not log.stopped:
             return
         if guard is not None and guard.tripped is not None:
-            self.hold(PROTECTIVE_STOP)     # the reference stops where it was
-            raise TaskAbortedError(f"stopped by the clearance guard in the {self.phase} "
-                                   f"phase: {log.stopped}")
+            stopped = f"stopped by the clearance guard in the {self.phase} phase: {log.stopped}"
+            try:
+                self.hold(PROTECTIVE_STOP)     # the reference stops where it was
+            except TaskAbortedError as error:  # the stop failed too: say both
+                raise TaskAbortedError(f"{stopped}; then {error}") from error
+            raise TaskAbortedError(stopped)
         why = ("the motors saturated or the arm hit something" if guard is None else
                f"a guarded motion allows {GUARDED_MAX_ERROR} rad: the motors saturated, the "
                "arm hit something or it lags under a load its model lacks")

@@ -316,7 +316,8 @@ class PickPlaceResult:
         The controller's estimate above the goal, before the object is put down:
         the mean of its estimate over the carry (see
         :meth:`~pandalab.control.AdaptiveController.restart_average`) [kg]. A run
-        that stopped before gives the estimate at the end of the lift (0 before
+        that stopped before gives the estimate at the end of the lift, or the
+        weighed mass if the two disagreed (:data:`LOAD_CHANGE_TOLERANCE`; 0 before
         the lift).
     weighing : pandalab.weighing.Weighing or None
         The object weighed by the joint torque sensors after the lift, against the
@@ -565,7 +566,8 @@ class _PickAndPlace:
                                                    self.weighing.mass):
             # The torque sensors weighed a load the law has not learned: it changed in
             # the hand while the law paused. Carry on from what was weighed.
-            self.controller.m_hat = self.weighing.mass
+            self.controller.m_hat = float(np.clip(self.weighing.mass, 0.0,
+                                                  self.controller.m_max))
         self.mass_estimate = self.controller.m_hat
         if self.weighing.mass > (1 + RATED_PAYLOAD_MARGIN) * self.options.rated_payload:
             self._put_back(poses.grasp)
@@ -750,15 +752,16 @@ def _arm_model(name: str, joint_filter: str):
 
 
 GUARDED_PHASES = ("search", "approach", "transfer")
-"""The phases whose motions run under the clearance guard: the paths planned in the map
-and the small moves around a search view. The others go to or from contact (down
-to the box and up with it, down to the table, away from the box)."""
+"""The phases whose motions (not their holds) run under the clearance guard: the paths
+planned in the map and the small moves around a search view. The other phases go to
+or from contact (down to the box and up with it, down to the table, away from it)."""
 
 
 def executed_clearance(result: PickPlaceResult, phases: tuple[str, ...] = GUARDED_PHASES,
                        max_distance: float = 0.2) -> dict[str, float]:
-    """Smallest distance [m], along each of ``phases`` as it ran, between the bodies
-    the planner kept apart: the arm, the object, the table and the wall.
+    """Smallest distance [m], along each of ``phases`` as it ran, between the arm, the
+    object, the table and the wall (the standing object too, which the robot's map
+    leaves out before the grasp).
 
     The planner keeps its margin around the *reference*, and the guard around the
     estimate in the robot's map; the arm runs neither exactly, so what counts is

@@ -178,7 +178,31 @@ def test_the_guard_reports_exactly_the_configurations_nearer_than_its_floor(held
             if d is not None:
                 assert d == pytest.approx(e, abs=1e-9)   # the nearest pair was queried
         # Far from the wall most periods query nothing: fewer than 8 pairs a period.
-        assert guard.queries < 8 * len(path) < len(guard.scene.pairs) * len(path)
+        assert guard.queries < 8 * len(path)
+
+
+def test_the_guard_ahead_reports_exactly_the_configurations_ahead_below_its_floor():
+    floor, horizon = 0.012, 0.2
+    with scene() as checker:
+        path = motion_into_the_wall()
+        velocity = 0.3 * (path[1] - path[0]) / 0.01
+        guard = collision.ClearanceGuard(checker, floor, horizon=horizon)
+        found = [guard.check(q, velocity) for q in path]
+        exact = [min(checker.distance(q, 0.5), checker.distance(q + horizon * velocity, 0.5))
+                 for q in path]
+        assert [d is not None for d in found] == [d < floor for d in exact]
+
+
+def test_a_guard_refuses_a_configuration_that_is_not_a_finite_7_vector():
+    with scene() as checker:
+        guard = collision.ClearanceGuard(checker, 0.005)
+        with pytest.raises(ValueError, match="q"):
+            guard.check(np.full(7, np.nan))
+        with pytest.raises(ValueError, match="q"):
+            guard.check([0.0] * 6)
+        with pytest.raises(ValueError, match="dq"):
+            guard.check(Q_START, np.full(7, np.inf))
+        assert guard.check(list(Q_START)) is None          # a list is a configuration
 
 
 def test_the_guard_looks_ahead_along_the_velocity_and_names_the_bodies():

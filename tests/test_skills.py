@@ -141,6 +141,22 @@ def test_a_guarded_motion_stops_short_of_an_obstacle_the_plan_did_not_know():
         assert skills.checker.body_name(block) == "the block"
 
 
+def test_a_stop_that_fails_too_keeps_the_guards_reason(monkeypatch):
+    swing, size = np.array([1.2, 0, 0, 0, 0, 0, 0]), (0.04, 0.04, 0.04)
+    with arm_skills() as skills:
+        q_a = skills.q_reference
+        middle = kinematics.fk(q_a + swing / 2, "hand")[:3, 3]
+        skills.sim.add_obstacle(middle, size)
+        skills.checker.add_box(middle, size, name="the block")
+
+        def slips(duration):
+            raise TaskAbortedError("the object slipped out of the grasp")
+        monkeypatch.setattr(skills, "hold", slips)
+        with pytest.raises(TaskAbortedError, match=r"^stopped by the clearance guard .* "
+                           r"and the block .*; then the object slipped out of the grasp$"):
+            skills.move([q_a, q_a + swing], guarded=True)
+
+
 def test_a_guarded_motion_allows_a_smaller_tracking_error():
     """An arm too weak to hold itself (5 % of its torque) sags: a guarded motion gives
     up at GUARDED_MAX_ERROR, not at the skills' own max_error."""
@@ -152,8 +168,14 @@ def test_a_guarded_motion_allows_a_smaller_tracking_error():
 
 
 def test_a_guard_above_the_maps_margin_is_refused_by_name():
-    with pytest.raises(ValueError, match=r"guard_clearance = 0\.02 is outside \(0, 0\.01\]"):
-        with arm_skills(guard_clearance=0.02):
+    with arm_skills(guard_clearance=0.02) as skills:
+        q = skills.q_reference
+        skills.move([q, q])                        # unguarded: the margin does not matter
+        with pytest.raises(ValueError, match=r"guard_clearance = 0\.02 m is above the map's "
+                                             r"margin of 0\.01 m"):
+            skills.move([q, q], guarded=True)
+    with pytest.raises(ValueError, match=r"guard_clearance = 0\.0 is outside \(0, 0\.1\]"):
+        with arm_skills(guard_clearance=0.0):
             pass
 
 

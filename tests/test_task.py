@@ -65,7 +65,7 @@ def test_pick_and_place_on_the_learned_model(xy, mass):
                               r"\S+ and the wall (came|would come, 0\.2 s ahead,) "
                               r"\d\.\d mm apart in the map"),
     ((0.5274, -0.2943), 3.0, r"tracking lost at .*: joint \d is [+-]0\.\d+ rad off, in the "
-                             r"transfer phase"),
+                             r"transfer phase \(a guarded motion allows 0\.075 rad"),
 ])
 def test_an_arm_that_does_not_learn_the_load_is_stopped_before_the_wall(xy, mass, stop):
     """Without adaptation the arm lags under the box: the guard stops the carry as it
@@ -239,8 +239,11 @@ def test_a_mass_change_in_the_hand_is_weighed_and_the_estimate_restarts_from_it(
 
 def test_an_estimate_within_its_tolerance_of_the_weighed_mass_is_kept():
     relative, absolute = task.LOAD_CHANGE_TOLERANCE
-    assert not task._load_changed(0.1 + absolute * 0.99, 0.1)
-    assert task._load_changed(3.0 * (1 - relative) - absolute * 1.01, 3.0)
+    for weighed in (0.1, 3.0):
+        allowed = relative * weighed + absolute
+        assert not task._load_changed(weighed + 0.99 * allowed, weighed)
+        assert not task._load_changed(weighed - 0.99 * allowed, weighed)
+        assert task._load_changed(weighed - 1.01 * allowed, weighed)
 
 
 def test_a_failing_grip_is_reported_as_a_slip_in_the_phase_it_happened():
