@@ -785,31 +785,36 @@ def executed_clearance(result: PickPlaceResult, phases: tuple[str, ...] = GUARDE
                          f"{GUARDED_PHASES}")
     log = result.log
     out = {}
-    for phase in phases:
-        rows = np.flatnonzero(log.phase == PHASES.index(phase))
-        if len(rows):
-            out[phase] = _phase_clearance(log, rows, phase == "transfer", max_distance)
+    with collision.CollisionChecker(margin=0.0) as checker:   # one world for every phase
+        checker.add_box(WALL_CENTRE, WALL_SIZE)
+        for phase in phases:
+            rows = np.flatnonzero(log.phase == PHASES.index(phase))
+            if len(rows):
+                out[phase] = _phase_clearance(checker, log, rows, phase == "transfer",
+                                              max_distance)
     return out
 
 
-def _phase_clearance(log: TaskLog, rows: np.ndarray, held: bool, max_distance: float) -> float:
-    """Smallest distance along ``rows`` of ``log``, the object held or standing."""
+def _phase_clearance(checker: collision.CollisionChecker, log: TaskLog, rows: np.ndarray,
+                     held: bool, max_distance: float) -> float:
+    """Smallest distance along ``rows`` of ``log`` in ``checker``, the object added held
+    or standing for the phase, and removed after it."""
     from scipy.spatial.transform import Rotation
 
     first = rows[0]
-    with collision.CollisionChecker(margin=0.0) as checker:
-        checker.add_box(WALL_CENTRE, WALL_SIZE)
-        box = checker.add_box(log.object_position[first], OBJECT_SIZE,
-                              log.object_quaternion[first])
-        # Held: as they closed on the box; else their widest in the phase (open).
-        opening = log.fingers[first] if held else log.fingers[rows].max()
-        checker.fingers = min(float(opening), robot.FINGER_OPENING_MAX)
-        if held:
-            T_box = np.eye(4)
-            T_box[:3, :3] = Rotation.from_quat(log.object_quaternion[first]).as_matrix()
-            T_box[:3, 3] = log.object_position[first]
-            checker.attach(box, np.linalg.inv(kinematics.fk(log.q[first], "hand")) @ T_box)
+    box = checker.add_box(log.object_position[first], OBJECT_SIZE, log.object_quaternion[first])
+    # Held: as they closed on the box; else their widest in the phase (open).
+    opening = log.fingers[first] if held else log.fingers[rows].max()
+    checker.fingers = min(float(opening), robot.FINGER_OPENING_MAX)
+    if held:
+        T_box = np.eye(4)
+        T_box[:3, :3] = Rotation.from_quat(log.object_quaternion[first]).as_matrix()
+        T_box[:3, 3] = log.object_position[first]
+        checker.attach(box, np.linalg.inv(kinematics.fk(log.q[first], "hand")) @ T_box)
+    try:
         return min(checker.distance(log.q[k], max_distance) for k in rows)
+    finally:
+        checker.remove(box)
 
 
 def transfer_clearance(result: PickPlaceResult, max_distance: float = 0.2) -> float:
