@@ -724,12 +724,18 @@ def _one_torch_thread(model: str) -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-EKF_DISTURBANCE = {"sigma_disturbance": 0.3, "disturbance_std": 0.5, "sigma_payload": 0.3}
-"""The disturbance and mass walk of the task's :class:`~pandalab.joint_ekf.JointEKF`
-[N m/sqrt(s), N m, kg/sqrt(s)]: besides the arm model's error, the world's friction
-beyond its compensation and the grasp's contacts. With the constant disturbance
-that the true model's consistency test uses (:data:`pandalab.joint_ekf.SETTINGS`),
-the filter loses the arm at the first contact."""
+EKF_DISTURBANCE = {"sigma_disturbance": 0.3, "disturbance_std": 0.5, "sigma_payload": 0.3,
+                   "sigma_acc": 2.0}
+"""The disturbance and mass walk and the white acceleration noise of the task's
+:class:`~pandalab.joint_ekf.JointEKF` [N m/sqrt(s), N m, kg/sqrt(s), rad/s^2]: besides
+the arm model's error, the world's friction beyond its compensation and the grasp's
+contacts. With the constant disturbance that the true model's consistency test uses
+(:data:`pandalab.joint_ekf.SETTINGS`), the filter loses the arm at the first contact.
+The acceleration noise is the task's Kalman filter's: it covers a joint breaking away
+from stiction, which the compensated smooth Coulomb model does not predict. Without
+it, the disturbance state had explained the stuck joint's torque, and the estimate
+stayed at rest while joint 7 slipped away (0.077 rad off, beyond the guarded bound,
+in one of 20 default pick and places)."""
 
 
 def _joint_filter(options: TaskOptions, model, coulomb, dt: float, q0: np.ndarray):

@@ -320,6 +320,15 @@ def test_pick_and_place_with_the_ekf_estimates_the_payload_too():
     assert np.sqrt(np.mean((log.dq_est - log.dq) ** 2)) < 0.05
 
 
+def test_the_tasks_ekf_follows_a_joint_breaking_away_from_stiction():
+    """Seed 2 on the learned model: joint 7 sticks at the start of the approach, then
+    slips. Without the filter's acceleration noise the estimate stayed at rest while the
+    joint ran 0.077 rad away, and the guarded motion gave up."""
+    result = task.pick_and_place((0.45, -0.2), 0.8, seed=2, joint_filter="ekf")
+    assert result.success, result.reason
+    log = result.log
+    assert np.max(np.abs(log.q_est - log.q)) < 0.01
+
 
 def test_the_tasks_ekf_starts_with_an_empty_hand():
     """Before the grasp the hand is empty, and the filter is sure of it: mass 0 +- 0.01 kg."""
