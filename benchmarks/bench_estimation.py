@@ -12,9 +12,14 @@ closed-loop runs, per 0.1 s window, against the two-sided 95 % chi-square band
 of that average, and the NIS of the readings against its band; for the baseline
 JointFilter and for JointEKF, with the true model, and with the learned model
 while an unknown 2 kg payload is in the hand. Each filter's initial estimate is
-drawn from its own prior.
+drawn from its own prior. The JointEKF's test is then repeated on --seed-sets
+disjoint sets of --nees-runs seeds: the windows of one run are correlated (its
+estimate error persists for longer than a window), so the fraction of windows
+inside the band scatters from one set of runs to the next, for a consistent filter
+too.
 
     python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
+                                          [--seed-sets 5]
 """
 
 from __future__ import annotations
@@ -131,12 +136,12 @@ def make_filter(kind: str, model, ekf_settings: dict):
 
 
 def nees_consistency(kind: str, model, seconds: float, runs: int, payload: float,
-                     ekf_settings: dict) -> dict:
-    """:func:`pandalab.filter_trials.summary` of ``runs`` seeded trials."""
+                     ekf_settings: dict, first_seed: int = 0) -> dict:
+    """:func:`pandalab.filter_trials.summary` of ``runs`` trials, seeds from ``first_seed``."""
     build = make_filter(kind, model, ekf_settings)
     return filter_trials.summary([filter_trials.run(build, model, seed, seconds=seconds,
                                                     payload=payload, sigma_q=SIGMA_Q)
-                                  for seed in range(runs)])
+                                  for seed in range(first_seed, first_seed + runs)])
 
 
 def pick_and_place_errors(joint_filter: str, seeds: int) -> dict:
@@ -160,6 +165,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--nees-runs", type=int, default=20)
+    parser.add_argument("--seed-sets", type=int, default=5)
     parser.add_argument("--pick-and-place-seeds", type=int, default=3)
     add_record_option(parser)
     args = parser.parse_args()
@@ -197,9 +203,10 @@ def main() -> None:
               "(target: inside the 95 % band in >= 90 % of windows)")
         figures["joint_filter_nees"] = {}
         learned = control.CachedModel(pretrained.load(), first_order=True)
-        for case, arm, payload in (("true model", model, 0.0),
-                                   ("true model, unknown 2 kg payload", model, 2.0),
-                                   ("learned model, unknown 2 kg payload", learned, 2.0)):
+        cases = (("true model", model, 0.0),
+                 ("true model, unknown 2 kg payload", model, 2.0),
+                 ("learned model, unknown 2 kg payload", learned, 2.0))
+        for case, arm, payload in cases:
             for kind in ("JointFilter", "JointEKF"):
                 result = nees_consistency(kind, arm, args.seconds, args.nees_runs, payload,
                                           EKF_SETTINGS[case])
@@ -213,6 +220,19 @@ def main() -> None:
                       "finite differences")
                 print(f"  {'':48s} each joint's NEES of (q_i, dq_i), 2 if consistent: "
                       + " ".join(f"{x:.2f}" for x in result["joint_nees"]))
+        print(f"\nThe JointEKF's test on {args.seed_sets} disjoint sets of {args.nees_runs} "
+              "seeds (the first set is the one above): windows inside the band")
+        figures["joint_ekf_seed_sets"] = {}
+        for case, arm, payload in cases:
+            fractions = [nees_consistency("JointEKF", arm, args.seconds, args.nees_runs, payload,
+                                          EKF_SETTINGS[case], first_seed=k * args.nees_runs
+                                          )["fraction_of_windows_inside"]
+                         for k in range(args.seed_sets)]
+            figures["joint_ekf_seed_sets"][case] = {
+                "fractions_inside": fractions, "mean": float(np.mean(fractions)),
+                "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions)}
+            print(f"  {case:48s} " + " ".join(f"{100 * f:3.0f} %" for f in fractions)
+                  + f"; mean {100 * np.mean(fractions):.0f} %")
         print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
               f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
               "missing disturbance state cost")
