@@ -298,7 +298,7 @@ def test_memory_stays_flat_over_create_and_close_cycles():
     from pandalab import robot
     import numpy as np
     rss = []
-    for k in range(40):
+    for k in range(60):
         with PandaSim() as s, planning.CollisionChecker() as c, PandaModel() as m:
             s.step(np.zeros(7)); c.is_free(robot.Q_READY); m.gravity(robot.Q_READY)
         gc.collect()
@@ -309,11 +309,11 @@ def test_memory_stays_flat_over_create_and_close_cycles():
     out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-2000:]
     rss = json.loads(out.strip().splitlines()[-1])
-    # RSS jumps up and down by about 20 MB as the allocator takes and returns arenas,
-    # and may stay up for ten cycles or more; a leak raises the floor. Compare the
-    # floors of cycles 10-19 and 20-39: a client that leaked would cost about 2 MB a
-    # cycle, at least 20 MB between them.
-    assert min(rss[20:]) - min(rss[10:20]) < 15.0, rss
+    # RSS moves between two levels about 20 MB apart as the allocator takes and returns
+    # memory, and may stay on the upper one for 30 cycles; a leak raises the floor
+    # steadily. Compare the floors of cycles 10-19 and 50-59: a client that leaked would
+    # cost about 2 MB a cycle, at least 60 MB between them.
+    assert min(rss[50:]) - min(rss[10:20]) < 40.0, rss
 
 
 def test_memory_stays_flat_over_pick_and_place_runs():
