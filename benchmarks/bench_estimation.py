@@ -206,11 +206,14 @@ def main() -> None:
         cases = (("true model", model, 0.0),
                  ("true model, unknown 2 kg payload", model, 2.0),
                  ("learned model, unknown 2 kg payload", learned, 2.0))
+        first_set = {}       # the JointEKF's fraction inside on seeds 0 to nees_runs - 1
         for case, arm, payload in cases:
             for kind in ("JointFilter", "JointEKF"):
                 result = nees_consistency(kind, arm, args.seconds, args.nees_runs, payload,
                                           EKF_SETTINGS[case])
                 figures["joint_filter_nees"][f"{case}: {kind}"] = result
+                if kind == "JointEKF":
+                    first_set[case] = result["fraction_of_windows_inside"]
                 print(f"  {case + ': ' + kind:48s} median {result['median_window_nees']:9.1f}, "
                       f"band [{result['band_low']:.1f}, {result['band_high']:.1f}], inside "
                       f"{100 * result['fraction_of_windows_inside']:3.0f} % of windows; NIS "
@@ -224,10 +227,11 @@ def main() -> None:
               "seeds (the first set is the one above): windows inside the band")
         figures["joint_ekf_seed_sets"] = {}
         for case, arm, payload in cases:
-            fractions = [nees_consistency("JointEKF", arm, args.seconds, args.nees_runs, payload,
-                                          EKF_SETTINGS[case], first_seed=k * args.nees_runs
-                                          )["fraction_of_windows_inside"]
-                         for k in range(args.seed_sets)]
+            fractions = [first_set[case]] + [
+                nees_consistency("JointEKF", arm, args.seconds, args.nees_runs, payload,
+                                 EKF_SETTINGS[case], first_seed=k * args.nees_runs
+                                 )["fraction_of_windows_inside"]
+                for k in range(1, args.seed_sets)]
             figures["joint_ekf_seed_sets"][case] = {
                 "fractions_inside": fractions, "mean": float(np.mean(fractions)),
                 "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions)}
