@@ -16,7 +16,8 @@ drawn from its own prior. The JointEKF's test is then repeated on --seed-sets
 disjoint sets of --nees-runs seeds: the windows of one run are correlated (its
 estimate error persists for longer than a window), so the fraction of windows
 inside the band scatters from one set of runs to the next, for a consistent filter
-too.
+too. All the sets' runs are then taken as one Monte Carlo: its band is narrower, so
+it tells a filter's bias from the scatter of its sets.
 
     python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
                                           [--seed-sets 5]
@@ -29,7 +30,7 @@ import argparse
 import numpy as np
 from _record import add_record_option, record
 
-from pandalab import control, filter_trials, kinematics, perception, robot, task
+from pandalab import consistency, control, filter_trials, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
 from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
@@ -135,13 +136,13 @@ def make_filter(kind: str, model, ekf_settings: dict):
     return build
 
 
-def nees_consistency(kind: str, model, seconds: float, runs: int, payload: float,
-                     ekf_settings: dict, first_seed: int = 0) -> dict:
-    """:func:`pandalab.filter_trials.summary` of ``runs`` trials, seeds from ``first_seed``."""
+def closed_loop_trials(kind: str, model, seconds: float, runs: int, payload: float,
+                       ekf_settings: dict, first_seed: int = 0) -> list:
+    """``runs`` trials of :func:`pandalab.filter_trials.run`, seeds from ``first_seed``."""
     build = make_filter(kind, model, ekf_settings)
-    return filter_trials.summary([filter_trials.run(build, model, seed, seconds=seconds,
-                                                    payload=payload, sigma_q=SIGMA_Q)
-                                  for seed in range(first_seed, first_seed + runs)])
+    return [filter_trials.run(build, model, seed, seconds=seconds, payload=payload,
+                              sigma_q=SIGMA_Q)
+            for seed in range(first_seed, first_seed + runs)]
 
 
 def pick_and_place_errors(joint_filter: str, seeds: int) -> dict:
@@ -206,14 +207,15 @@ def main() -> None:
         cases = (("true model", model, 0.0),
                  ("true model, unknown 2 kg payload", model, 2.0),
                  ("learned model, unknown 2 kg payload", learned, 2.0))
-        first_set = {}       # the JointEKF's fraction inside on seeds 0 to nees_runs - 1
+        first_set = {}       # the JointEKF's trials on seeds 0 to nees_runs - 1
         for case, arm, payload in cases:
             for kind in ("JointFilter", "JointEKF"):
-                result = nees_consistency(kind, arm, args.seconds, args.nees_runs, payload,
-                                          EKF_SETTINGS[case])
+                trials = closed_loop_trials(kind, arm, args.seconds, args.nees_runs, payload,
+                                            EKF_SETTINGS[case])
+                result = filter_trials.summary(trials)
                 figures["joint_filter_nees"][f"{case}: {kind}"] = result
                 if kind == "JointEKF":
-                    first_set[case] = result["fraction_of_windows_inside"]
+                    first_set[case] = trials
                 print(f"  {case + ': ' + kind:48s} median {result['median_window_nees']:9.1f}, "
                       f"band [{result['band_low']:.1f}, {result['band_high']:.1f}], inside "
                       f"{100 * result['fraction_of_windows_inside']:3.0f} % of windows; NIS "
@@ -223,20 +225,36 @@ def main() -> None:
                       "finite differences")
                 print(f"  {'':48s} each joint's NEES of (q_i, dq_i), 2 if consistent: "
                       + " ".join(f"{x:.2f}" for x in result["joint_nees"]))
+        runs = args.seed_sets * args.nees_runs
         print(f"\nThe JointEKF's test on {args.seed_sets} disjoint sets of {args.nees_runs} "
-              "seeds (the first set is the one above): windows inside the band")
+              "seeds (the first set is the one above): windows inside the band; then on "
+              f"all {runs} runs as one Monte Carlo, whose narrower band tells a filter's "
+              "bias from the scatter of its sets")
         figures["joint_ekf_seed_sets"] = {}
         for case, arm, payload in cases:
-            fractions = [first_set[case]] + [
-                nees_consistency("JointEKF", arm, args.seconds, args.nees_runs, payload,
-                                 EKF_SETTINGS[case], first_seed=k * args.nees_runs
-                                 )["fraction_of_windows_inside"]
+            sets = [first_set[case]] + [
+                closed_loop_trials("JointEKF", arm, args.seconds, args.nees_runs, payload,
+                                   EKF_SETTINGS[case], first_seed=k * args.nees_runs)
                 for k in range(1, args.seed_sets)]
+            fractions = [filter_trials.summary(trials)["fraction_of_windows_inside"]
+                         for trials in sets]
+            pooled = filter_trials.summary([trial for trials in sets for trial in trials])
+            windows = consistency.window_means(
+                np.mean([trial.nees for trials in sets for trial in trials], axis=0), 100)
             figures["joint_ekf_seed_sets"][case] = {
                 "fractions_inside": fractions, "mean": float(np.mean(fractions)),
-                "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions)}
+                "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions),
+                "pooled": {"runs": runs, "band_low": pooled["band_low"],
+                           "band_high": pooled["band_high"],
+                           "fraction_of_windows_inside": pooled["fraction_of_windows_inside"],
+                           "window_nees_min": float(windows.min()),
+                           "window_nees_max": float(windows.max()),
+                           "joint_nees": pooled["joint_nees"]}}
             print(f"  {case:48s} " + " ".join(f"{100 * f:3.0f} %" for f in fractions)
                   + f"; mean {100 * np.mean(fractions):.0f} %")
+            print(f"  {'':48s} all {runs} runs: band [{pooled['band_low']:.1f}, "
+                  f"{pooled['band_high']:.1f}], windows {windows.min():.1f}-{windows.max():.1f}, "
+                  f"inside {100 * pooled['fraction_of_windows_inside']:3.0f} %")
         print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
               f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
               "missing disturbance state cost")
