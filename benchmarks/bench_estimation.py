@@ -244,12 +244,10 @@ def main() -> None:
             figures["joint_ekf_seed_sets"][case] = {
                 "fractions_inside": fractions, "mean": float(np.mean(fractions)),
                 "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions),
-                "pooled": {"runs": runs, "band_low": pooled["band_low"],
-                           "band_high": pooled["band_high"],
-                           "fraction_of_windows_inside": pooled["fraction_of_windows_inside"],
-                           "window_nees_min": float(windows.min()),
-                           "window_nees_max": float(windows.max()),
-                           "joint_nees": pooled["joint_nees"]}}
+                f"all {runs} runs": {
+                    "band": [pooled["band_low"], pooled["band_high"]],
+                    "window_nees_range": [float(windows.min()), float(windows.max())],
+                    "fraction_inside": pooled["fraction_of_windows_inside"]}}
             print(f"  {case:48s} " + " ".join(f"{100 * f:3.0f} %" for f in fractions)
                   + f"; mean {100 * np.mean(fractions):.0f} %")
             print(f"  {'':48s} all {runs} runs: band [{pooled['band_low']:.1f}, "
