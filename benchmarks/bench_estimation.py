@@ -7,17 +7,18 @@ Object: the landmark EKF's error after each of 20 detections with 1 cm depth
 noise, against a single back-projected detection.
 
 Consistency of the joint filters that run in the loop, against the simulator's
-truth: the NEES of the (q, dq) estimate averaged over --nees-runs seeded
-closed-loop runs, per 0.1 s window, against the two-sided 95 % chi-square band
-of that average, and the NIS of the readings against its band; for the baseline
-JointFilter and for JointEKF, with the true model, and with the learned model
-while an unknown 2 kg payload is in the hand. Each filter's initial estimate is
+truth: the NEES of the (q, dq) estimate averaged over --nees-runs seeded closed-loop
+runs, per 0.1 s window, against the two-sided 95 % chi-square band of that average,
+and the NIS of the readings against its band; for the baseline JointFilter and for
+JointEKF, with the true model, and with the learned model while an unknown 2 kg
+payload is in the hand; then for JointEKF with the learned model and its bootstrap
+ensemble (joint_ekf.SETTINGS["learned_ensemble"]). Each filter's initial estimate is
 drawn from its own prior. The JointEKF's test is then repeated on --seed-sets
 disjoint sets of --nees-runs seeds: the windows of one run are correlated (its
-estimate error persists for longer than a window), so the fraction of windows
-inside the band scatters from one set of runs to the next, for a consistent filter
-too. All the sets' runs are then taken as one Monte Carlo: its band is narrower, so
-it tells a filter's bias from the scatter of its sets.
+estimate error persists for longer than a window), so the fraction of windows inside
+the band scatters from one set of runs to the next, for a consistent filter too. All
+the sets' runs are then taken as one Monte Carlo: its band is narrower, so it tells
+a filter's bias from the scatter of its sets.
 
     python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
                                           [--seed-sets 5]
@@ -119,6 +120,8 @@ EKF_SETTINGS = {  # the hand empty (the software knows it), or holding an unknow
     "true model": SETTINGS["true"],
     "true model, unknown 2 kg payload": {**SETTINGS["true"], **UNKNOWN_PAYLOAD},
     "learned model, unknown 2 kg payload": {**SETTINGS["learned"], **UNKNOWN_PAYLOAD},
+    "learned model + ensemble, unknown 2 kg payload": {**SETTINGS["learned_ensemble"],
+                                                             **UNKNOWN_PAYLOAD},
 }
 
 
@@ -203,15 +206,22 @@ def main() -> None:
               f"{args.nees_runs} seeded runs of {args.seconds} s, per 0.1 s window "
               "(target: inside the 95 % band in >= 90 % of windows)")
         figures["joint_filter_nees"] = {}
-        learned = control.CachedModel(pretrained.load(), first_order=True)
-        cases = (("true model", model, 0.0),
-                 ("true model, unknown 2 kg payload", model, 2.0),
-                 ("learned model, unknown 2 kg payload", learned, 2.0))
+        ensemble = pretrained.load_ensemble()
+        learned = control.CachedModel(ensemble.model, first_order=True)
+        cases = (("true model", model, 0.0, EKF_SETTINGS["true model"]),
+                 ("true model, unknown 2 kg payload", model, 2.0,
+                  EKF_SETTINGS["true model, unknown 2 kg payload"]),
+                 ("learned model, unknown 2 kg payload", learned, 2.0,
+                  EKF_SETTINGS["learned model, unknown 2 kg payload"]),
+                 ("learned model + ensemble, unknown 2 kg payload", learned, 2.0,
+                  {**EKF_SETTINGS["learned model + ensemble, unknown 2 kg payload"],
+                   "ensemble": ensemble}))
         first_set = {}       # the JointEKF's trials on seeds 0 to nees_runs - 1
-        for case, arm, payload in cases:
-            for kind in ("JointFilter", "JointEKF"):
+        for case, arm, payload, settings in cases:
+            # (the ensemble is an option of JointEKF's only)
+            for kind in ("JointEKF",) if "ensemble" in case else ("JointFilter", "JointEKF"):
                 trials = closed_loop_trials(kind, arm, args.seconds, args.nees_runs, payload,
-                                            EKF_SETTINGS[case])
+                                            settings)
                 result = filter_trials.summary(trials)
                 figures["joint_filter_nees"][f"{case}: {kind}"] = result
                 if kind == "JointEKF":
@@ -231,10 +241,10 @@ def main() -> None:
               f"all {runs} runs as one Monte Carlo, whose narrower band tells a filter's "
               "bias from the scatter of its sets")
         figures["joint_ekf_seed_sets"] = {}
-        for case, arm, payload in cases:
+        for case, arm, payload, settings in cases:
             sets = [first_set[case]] + [
                 closed_loop_trials("JointEKF", arm, args.seconds, args.nees_runs, payload,
-                                   EKF_SETTINGS[case], first_seed=k * args.nees_runs)
+                                   settings, first_seed=k * args.nees_runs)
                 for k in range(1, args.seed_sets)]
             fractions = [filter_trials.summary(trials)["fraction_of_windows_inside"]
                          for trials in sets]

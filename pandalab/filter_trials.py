@@ -124,8 +124,7 @@ def run(make_filter: Callable[[np.ndarray, np.random.Generator], object], model,
             for key, value in (("error", error), ("z", z), ("q", sim.q), ("dq", sim.dq)):
                 rows[key].append(value)
             if with_mass:
-                rows["mass"].append((joint_filter.payload_estimate,
-                                     np.sqrt(joint_filter.P[-1, -1])))
+                rows["mass"].append((joint_filter.payload_estimate, joint_filter.payload_std))
             target = robot.Q_READY + 0.3 * np.sin(np.pi * sim.t)
             sim.step(model.gravity(q_hat) + GAINS_P * (target - q_hat) - GAINS_D * dq_hat)
             joint_filter.predict(sim.tau_commanded)

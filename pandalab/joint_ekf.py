@@ -40,10 +40,12 @@ from: the model's acceleration as a known input and the constant kinematic
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from pandalab import robot
-from pandalab._checks import as_float_in, as_positive, as_std, as_vector
+from pandalab._checks import as_float_in, as_int_in, as_positive, as_std, as_vector
 from pandalab._linalg import spd_inverse
 from pandalab.dynamics import PointMassPayload
 from pandalab.estimation import (
@@ -64,6 +66,9 @@ thousand seconds of readings at 1 kHz."""
 SETTINGS = {
     "true": {"sigma_disturbance": 0.0, "disturbance_std": 0.01, "sigma_payload": 0.0},
     "learned": {"sigma_disturbance": 0.02, "disturbance_std": 0.5, "sigma_payload": 0.3},
+    "learned_ensemble": {"sigma_disturbance": 0.003, "disturbance_std": 0.5,
+                         "sigma_payload": 0.3, "mass_correction": 4,
+                         "mass_correction_std": 0.003, "ensemble_gain": 3.0},
 }
 """Keyword arguments of :class:`JointEKF`'s disturbance and mass walk for each arm model
 (``"true"``: :class:`~pandalab.dynamics.PandaModel`, ``"learned"``: the shipped
@@ -71,7 +76,12 @@ networks through ``CachedModel(..., first_order=True)``), chosen on the closed-l
 Monte Carlo of ``benchmarks/bench_estimation.py``. The true model misses almost
 nothing: a constant disturbance with a tight prior, and a constant mass. The learned
 one misses some 0.03 N m that change with the configuration, partly along the
-payload's own direction, so both walk."""
+payload's own direction, so both walk. ``"learned_ensemble"`` is the learned model
+with its bootstrap members (pass ``ensemble=pretrained.load_ensemble()``): the
+disturbance walks as fast as the members' disagreement moves (``ensemble_gain``
+chosen on seeds 100-139, apart from the benchmark's 0-99), and the error of the
+mass matrix's leading 4 x 4 block, which grows with the acceleration, is estimated
+as a constant correction."""
 
 UNKNOWN_PAYLOAD = {"payload_mean": robot.RATED_PAYLOAD_KG / 2,
                    "payload_std": robot.RATED_PAYLOAD_KG / 12**0.5}
@@ -127,6 +137,29 @@ class JointEKF:
         Coulomb friction levels [N m] that the commanded torque compensates: the
         prediction takes :func:`~pandalab.estimation.friction_estimate` off it, and
         its derivative in :math:`\dot q` is part of :math:`A_{\dot q}`.
+    mass_correction : int
+        Size k of the leading block of the mass matrix whose error the filter
+        estimates, in [0, 7]: k(k+1)/2 more states, the entries of a symmetric
+        :math:`\Delta M` added to the model's (constant, prior mean 0), which explain
+        a torque error :math:`\Delta M a` that follows the acceleration.
+    mass_correction_std : float
+        Prior standard deviation of those entries [kg m^2], in (0, 1].
+    ensemble : ModelEnsemble, optional
+        Bootstrap members of a learned model
+        (:func:`pandalab.learning.pretrained.load_ensemble`). Every ``ensemble_every``
+        periods the disturbance's walk is set from how fast the members' torques
+        move away from the model's at the estimate: with :math:`r_k` the rate of
+        member k's disagreement over the last ``ensemble_window`` seconds,
+        :math:`\sigma_d^2 I + g\, T \sum_k r_k r_k^\top / K` (:math:`g` =
+        ``ensemble_gain``, :math:`T` the window); ``sigma_disturbance`` is then the
+        walk where they agree.
+    ensemble_gain : float
+        :math:`g`, in (0, 100]: the members' spread understates the error of the
+        one model, which is not their mean.
+    ensemble_window : float
+        :math:`T` [s], in [10 dt, 1].
+    ensemble_every : int
+        Periods between two evaluations of the members, in [1, 1000].
     gate : float, optional
         Outlier gate on the squared Mahalanobis distance of a reading (the NIS):
         default the :math:`\chi^2(7)` quantile that a good reading exceeds with
@@ -161,7 +194,10 @@ class JointEKF:
                  q0: np.ndarray | None = None, dq0: np.ndarray | None = None,
                  sigma_dq0: float = 0.01, coulomb=None, gate: float | None = None,
                  payload_std: float | None = None, payload_mean: float = 0.0,
-                 sigma_payload: float = 0.0):
+                 sigma_payload: float = 0.0, mass_correction: int = 0,
+                 mass_correction_std: float = 0.003, ensemble=None,
+                 ensemble_gain: float = 3.0, ensemble_window: float = 0.05,
+                 ensemble_every: int = 10):
         if not hasattr(model, "forward_dynamics_derivatives"):
             raise ValueError(f"model must offer forward_dynamics_derivatives(q, dq, tau); a "
                              f"{type(model).__name__} does not (wrap it in "
@@ -180,7 +216,11 @@ class JointEKF:
                                          allow_zero=True)
         self._d = slice(2 * N, 3 * N) if disturbance else slice(2 * N, 2 * N)
         self._m = None if payload_std is None else self._d.stop      # index of the mass
-        self.n = self._d.stop + (payload_std is not None)
+        k = as_int_in(mass_correction, "mass_correction", 0, N)
+        self._correction_entries = [(i, j) for i in range(k) for j in range(i, k)]
+        start = self._d.stop + (payload_std is not None)
+        self._c = slice(start, start + len(self._correction_entries))
+        self.n = self._c.stop
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         self.gate = gate_threshold(N, GATE_FALSE_ALARM) if gate is None else as_positive(
             gate, "gate", 1e6)
@@ -196,7 +236,11 @@ class JointEKF:
         if payload_std is not None:
             prior.append([as_float_in(payload_std, "payload_std", 0.0, MAX_PAYLOAD, "kg",
                                       open_lower=True)])
+        if payload_std is not None or self._correction_entries:
             self._payload = PointMassPayload()
+        prior.append(np.full(len(self._correction_entries), as_float_in(
+            mass_correction_std, "mass_correction_std", 0.0, 1.0, "kg m^2", open_lower=True)))
+        self._set_ensemble(ensemble, ensemble_gain, ensemble_window, ensemble_every)
         self.kf = ReadingsFirstKalmanFilter(dim_x=self.n, dim_z=N)
         self.kf.x = np.r_[q0, dq0, np.zeros(self.n - 2 * N)].reshape(-1, 1)
         if payload_std is not None:
@@ -212,6 +256,35 @@ class JointEKF:
         self.nis = 0.0
         self.rejected = 0
         self._rejected_in_row = 0
+
+    def _set_ensemble(self, ensemble, gain: float, window: float, every: int) -> None:
+        self.ensemble = ensemble
+        if ensemble is None:
+            return
+        if not hasattr(ensemble, "disagreement") or self._d.stop == 2 * N:
+            raise ValueError("ensemble must be a pandalab.learning.ensemble.ModelEnsemble, "
+                             "and the filter needs its disturbance state (disturbance=True)")
+        self.ensemble_gain = as_float_in(gain, "ensemble_gain", 0.0, 100.0, "",
+                                         open_lower=True)
+        self.ensemble_window = as_float_in(window, "ensemble_window", 10 * self.dt, 1.0, "s")
+        self.ensemble_every = as_int_in(every, "ensemble_every", 1, 1000)
+        samples = max(1, int(round(self.ensemble_window / (self.ensemble_every * self.dt))))
+        self._disagreements = deque(maxlen=samples + 1)
+        self._periods = 0
+        self._acceleration = np.zeros(N)
+
+    def _update_disturbance_walk(self) -> None:
+        """The disturbance's Q from the ensemble's disagreement rate at the estimate."""
+        if self._periods % self.ensemble_every == 0:
+            self._disagreements.append(self.ensemble.disagreement(self.q, self.dq,
+                                                                  self._acceleration))
+            if len(self._disagreements) == self._disagreements.maxlen:
+                span = (len(self._disagreements) - 1) * self.ensemble_every * self.dt
+                rate = (self._disagreements[-1] - self._disagreements[0]) / span
+                walk = (self.ensemble_gain * span * rate.T @ rate / len(rate)
+                        + self.sigma_disturbance**2 * np.eye(N))
+                self.kf.Q[self._d, self._d] = walk * self.dt
+        self._periods += 1
 
     def _process_noise(self) -> np.ndarray:
         dt, Q = self.dt, np.zeros((self.n, self.n))
@@ -249,8 +322,13 @@ class JointEKF:
         return 0.0 if self._m is None else float(self.kf.x[self._m, 0])
 
     @property
+    def payload_std(self) -> float:
+        """Standard deviation of the mass estimate [kg] (0 without the mass state)."""
+        return 0.0 if self._m is None else float(np.sqrt(self.kf.P[self._m, self._m]))
+
+    @property
     def P(self) -> np.ndarray:
-        """Covariance of the state ``[q, dq, d, m]`` (without the states the filter
+        """Covariance of the state ``[q, dq, d, m, dM]`` (without the states the filter
         was built without), shape (n, n): the leading (14, 14) block is ``[q, dq]``'s."""
         return self.kf.P.copy()
 
@@ -275,6 +353,8 @@ class JointEKF:
     def predict(self, tau: np.ndarray) -> None:
         """Propagate one period under the commanded torque ``tau`` [N m], shape (7,)."""
         tau = as_vector(tau, "tau", N)
+        if self.ensemble is not None:
+            self._update_disturbance_walk()
         x, dt = self.kf.x[:, 0], self.dt
         # The estimate may overshoot a limit by noise; the model is queried inside them.
         q = np.minimum(np.maximum(x[:N], self.limits.q_min), self.limits.q_max)
@@ -284,6 +364,7 @@ class JointEKF:
         if self.coulomb is not None:
             tau = tau - friction_estimate(self.coulomb, dq)
         a, columns = self._acceleration_and_derivatives(q, dq, tau)
+        self._acceleration = a
         dq_next = dq + dt * a
         self.kf.x = np.r_[x[:N] + dt * dq_next, dq_next, x[2 * N:]].reshape(-1, 1)
         F = self._jacobian(columns)
@@ -292,7 +373,9 @@ class JointEKF:
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
 
     def _acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
-        """:math:`a` and its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m)]``."""
+        """:math:`a` and its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m), (A_c)]``."""
+        if self._correction_entries:
+            return self._corrected_acceleration_and_derivatives(q, dq, tau)
         if self._m is None:
             a, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau)
             columns = [A_q, A_dq + self._friction_slope(dq, M_inv)]
@@ -310,6 +393,46 @@ class JointEKF:
         columns = [L @ (M @ A_q - m * u_q),
                    L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
         return a, columns + [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]]
+
+    def _corrected_acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
+        r"""The same with the mass-matrix correction :math:`\Delta M`:
+        :math:`(M + m M_1 + \Delta M)\,a = \tau - c - G - m\,b_1`."""
+        m = 0.0 if self._m is None else float(self.kf.x[self._m, 0])
+        M, E = self.model.mass_matrix(q), self._mass_correction_matrix()
+        M_1, b_1 = self._payload._dynamics(q, dq)
+        try:
+            L = spd_inverse(M + m * M_1 + E)
+        except np.linalg.LinAlgError as e:
+            raise np.linalg.LinAlgError(
+                "the mass-matrix correction made M + dM indefinite: estimate a smaller "
+                "block (mass_correction) or give it a tighter prior (mass_correction_std)"
+            ) from e
+        a = L @ (tau - self.model.inverse_dynamics(q, dq, np.zeros(N)) - m * b_1)
+        u, u_q, u_dq, _ = self._payload._inverse_dynamics_derivatives(q, dq, a)
+        # (M + m M_1 + dM) da = M (arm's da at fixed torque) - m du - (d dM) a
+        _, A_q, A_dq, _ = self.model.forward_dynamics_derivatives(q, dq, tau - m * u - E @ a)
+        A_c = np.zeros((N, len(self._correction_entries)))
+        for column, (i, j) in enumerate(self._correction_entries):
+            A_c[i, column] -= a[j]
+            if i != j:
+                A_c[j, column] -= a[i]
+        columns = [L @ (M @ A_q - m * u_q),
+                   L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
+        columns += [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]] * (self._m is not None)
+        return a, columns + [L @ A_c]
+
+    def _mass_correction_matrix(self) -> np.ndarray:
+        r""":math:`\Delta M` from its states, shape (7, 7)."""
+        E = np.zeros((N, N))
+        for value, (i, j) in zip(self.kf.x[self._c, 0], self._correction_entries, strict=True):
+            E[i, j] = E[j, i] = value
+        return E
+
+    @property
+    def mass_correction_estimate(self) -> np.ndarray:
+        r"""Estimated correction :math:`\Delta M` to the model's mass matrix [kg m^2],
+        shape (7, 7) (zeros without the correction states)."""
+        return self._mass_correction_matrix()
 
     def _friction_slope(self, dq: np.ndarray, M_inv: np.ndarray) -> np.ndarray | float:
         r"""The compensated friction's part of :math:`A_{\dot q}`."""

@@ -25,10 +25,15 @@ def _state(seed: int = 0) -> np.ndarray:
                  rng.normal(0, 2.0, 7), 1.5]
 
 
-def _layout(x: np.ndarray, disturbance: bool = True, payload_std=None, **_) -> np.ndarray:
-    """The entries of ``[q, dq, d, m]`` that a filter built with these options has."""
+CORRECTION = np.random.default_rng(1).normal(0, 0.01, 28)
+"""Entries of a mass-matrix correction, as large as the learned model's error."""
+
+
+def _layout(x: np.ndarray, disturbance: bool = True, payload_std=None, mass_correction=0,
+            **_) -> np.ndarray:
+    """The entries of ``[q, dq, d, m, dM]`` that a filter built with these options has."""
     keep = list(range(14)) + list(range(14, 21)) * disturbance + [21] * bool(payload_std)
-    return x[keep]
+    return np.r_[x[keep], CORRECTION[:mass_correction * (mass_correction + 1) // 2]]
 
 
 def _predicted(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> JointEKF:
@@ -42,7 +47,10 @@ def _predicted(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> JointEKF:
 KINDS = {"disturbance": {}, "disturbance and compensated friction": {"coulomb": np.full(7, 0.3)},
          "disturbance and mass": {"payload_std": 1.0},
          "mass alone": {"payload_std": 1.0, "disturbance": False},
-         "neither": {"disturbance": False}}
+         "neither": {"disturbance": False},
+         "disturbance and mass-matrix correction": {"mass_correction": 4},
+         "all, with compensated friction": {"payload_std": 1.0, "mass_correction": 4,
+                                            "coulomb": np.full(7, 0.3)}}
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -200,3 +208,77 @@ def test_reset_payload_restarts_the_mass_state_alone(model):
         f.reset_payload(0.5, 0.0)
     with pytest.raises(ValueError, match="no payload-mass state"):
         JointEKF(1e-3, SIGMA_Q, model=model).reset_payload(0.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def ensemble():
+    from pandalab.learning import pretrained
+    return pretrained.load_ensemble()
+
+
+def test_the_mass_correction_is_a_symmetric_block_of_constant_states(model):
+    f = JointEKF(1e-3, SIGMA_Q, model=model, mass_correction=3)
+    assert f.P.shape == (27, 27) and np.all(f.kf.Q[21:, :] == 0)
+    assert np.array_equal(np.diag(f.P)[21:], np.full(6, 0.003**2))
+    f.kf.x[21:, 0] = np.arange(1, 7)
+    E = f.mass_correction_estimate
+    assert np.array_equal(E, E.T) and np.all(E[3:] == 0) and np.all(E[:, 3:] == 0)
+    assert E[0, 1] == 2 and E[2, 2] == 6
+    assert np.all(JointEKF(1e-3, SIGMA_Q, model=model).mass_correction_estimate == 0)
+
+
+def _walk(f: JointEKF) -> np.ndarray:
+    return f.kf.Q[14:21, 14:21] / f.dt
+
+
+def test_the_ensemble_sets_the_walk_from_the_rate_of_its_disagreement(ensemble):
+    """No walk beyond sigma_d's until the window has filled; then sigma_d^2 I plus a
+    positive semi-definite part proportional to ensemble_gain, larger in motion."""
+    learned = control.CachedModel(ensemble.model, first_order=True)
+    filters = {(gain, moving): JointEKF(1e-3, SIGMA_Q, model=learned, ensemble=ensemble,
+                                        ensemble_gain=gain, sigma_disturbance=0.003)
+               for gain in (1.0, 3.0) for moving in (False, True)}
+    floor = 0.003**2 * np.eye(7)
+    for k in range(52):
+        for (_, moving), f in filters.items():
+            assert k > 50 or np.allclose(_walk(f), floor, rtol=0, atol=1e-15)
+            q = robot.Q_READY + (0.3 * np.sin(np.pi * k * 1e-3) if moving else 0.0)
+            f.update(q)
+            f.predict(learned.gravity(q) + (2.0 * np.cos(np.pi * k * 1e-3) if moving else 0.0))
+    extra = {key: _walk(f) - floor for key, f in filters.items()}
+    for part in extra.values():
+        assert np.allclose(part, part.T) and np.linalg.eigvalsh(part)[0] > -1e-15
+    assert np.allclose(extra[3.0, True], 3 * extra[1.0, True], rtol=1e-9, atol=1e-15)
+    assert np.trace(extra[1.0, True]) > 100 * np.trace(extra[1.0, False])
+
+
+def test_the_learned_models_filter_with_its_ensemble_is_consistent_in_the_loop(ensemble):
+    """The learned model, an unknown 2 kg payload: the ensemble's filter keeps its NEES
+    in the band where the plain learned settings leave it (seeds 0-7, 2 s)."""
+    learned = control.CachedModel(ensemble.model, first_order=True)
+    figures = {}
+    for name, extra in (("learned", {}), ("learned_ensemble", {"ensemble": ensemble})):
+        build = _ekf(learned, **SETTINGS[name], **UNKNOWN_PAYLOAD, **extra)
+        figures[name] = filter_trials.summary(
+            [filter_trials.run(build, learned, seed, payload=2.0) for seed in range(8)])
+    ours, plain = figures["learned_ensemble"], figures["learned"]
+    assert ours["fraction_of_windows_inside"] >= 0.9, ours["fraction_of_windows_inside"]
+    assert ours["fraction_of_windows_inside"] > plain["fraction_of_windows_inside"]
+    assert ours["readings_refused"] == 0
+    assert ours["q_below_raw"] >= 5 and ours["dq_below_finite_differences"] >= 10
+    assert all(1.0 < nees < 3.0 for nees in ours["joint_nees"]), ours["joint_nees"]
+
+
+def test_bad_ensemble_options_are_refused_by_name(model, ensemble):
+    learned = control.CachedModel(ensemble.model, first_order=True)
+    for kwargs, name in (({"mass_correction": 8}, "mass_correction"),
+                         ({"mass_correction": 2.5}, "mass_correction"),
+                         ({"mass_correction": 2, "mass_correction_std": 0.0},
+                          "mass_correction_std"),
+                         ({"ensemble": object()}, "ensemble"),
+                         ({"ensemble": ensemble, "disturbance": False}, "disturbance"),
+                         ({"ensemble": ensemble, "ensemble_gain": 0.0}, "ensemble_gain"),
+                         ({"ensemble": ensemble, "ensemble_window": 1e-3}, "ensemble_window"),
+                         ({"ensemble": ensemble, "ensemble_every": 0}, "ensemble_every")):
+        with pytest.raises(ValueError, match=name):
+            JointEKF(1e-3, SIGMA_Q, model=learned, **kwargs)

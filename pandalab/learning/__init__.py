@@ -14,4 +14,6 @@
   configuration, as the control loop queries them.
 * :mod:`pandalab.learning.least_squares`: the classical baseline, G = Y_g(q) theta.
 * :mod:`pandalab.learning.pretrained`: the shipped learned model.
+* :mod:`pandalab.learning.ensemble`: the model beside bootstrap members of it, whose
+  disagreement says where it is unsure.
 """
