@@ -64,6 +64,7 @@ parts:
           - file: appendix/api/learning-inference
           - file: appendix/api/learning-least-squares
           - file: appendix/api/learning-pretrained
+          - file: appendix/api/learning-ensemble
           - file: appendix/api/perception
           - file: appendix/api/consistency
           - file: appendix/api/estimation
