@@ -33,6 +33,16 @@ column: the mass is constant, and :math:`\partial a/\partial m = -(M + mM_1)^{-1
 :math:`H = [I \; 0 \; 0]`, so the update is filterpy's linear one
 (:class:`~pandalab.estimation.ReadingsFirstKalmanFilter`).
 
+Two options serve a learned model, whose error is a deterministic function of the
+state rather than a random walk. ``mass_correction=k`` adds the :math:`k(k+1)/2`
+entries of a constant symmetric correction :math:`\Delta M` to the model's leading
+:math:`k \times k` block of :math:`M` as states (the prediction solves
+:math:`(M + mM_1 + \Delta M)\,a = \dots`): the part of the error that follows the
+acceleration. ``ensemble`` (a :class:`~pandalab.learning.ensemble.ModelEnsemble`)
+sets the disturbance's walk, every few periods, from how fast bootstrap members of
+the model disagree with it at the estimate: fast where the model is unsure, slow
+where it is not.
+
 :class:`pandalab.estimation.JointFilter` is the simpler filter the chapter starts
 from: the model's acceleration as a known input and the constant kinematic
 :math:`F` (the :math:`A` blocks dropped), no disturbance state.
@@ -261,9 +271,12 @@ class JointEKF:
         self.ensemble = ensemble
         if ensemble is None:
             return
-        if not hasattr(ensemble, "disagreement") or self._d.stop == 2 * N:
+        if not hasattr(ensemble, "disagreement"):
             raise ValueError("ensemble must be a pandalab.learning.ensemble.ModelEnsemble, "
-                             "and the filter needs its disturbance state (disturbance=True)")
+                             f"got a {type(ensemble).__name__}")
+        if self._d.stop == 2 * N:
+            raise ValueError("ensemble sets the disturbance's walk: it needs the disturbance "
+                             "state (disturbance=True)")
         self.ensemble_gain = as_float_in(gain, "ensemble_gain", 0.0, 100.0, "",
                                          open_lower=True)
         self.ensemble_window = as_float_in(window, "ensemble_window", 10 * self.dt, 1.0, "s")
