@@ -283,6 +283,7 @@ class JointEKF:
         self.ensemble_every = as_int_in(every, "ensemble_every", 1, 1000)
         samples = max(1, int(round(self.ensemble_window / (self.ensemble_every * self.dt))))
         self._disagreements = deque(maxlen=samples + 1)
+        self._walk_span = samples * self.ensemble_every * self.dt     # [s], first to last
         self._periods = 0
         self._acceleration = np.zeros(N)
 
@@ -292,7 +293,7 @@ class JointEKF:
             self._disagreements.append(self.ensemble.disagreement(self.q, self.dq,
                                                                   self._acceleration))
             if len(self._disagreements) == self._disagreements.maxlen:
-                span = (len(self._disagreements) - 1) * self.ensemble_every * self.dt
+                span = self._walk_span
                 rate = (self._disagreements[-1] - self._disagreements[0]) / span
                 walk = (self.ensemble_gain * span * rate.T @ rate / len(rate)
                         + self.sigma_disturbance**2 * np.eye(N))
@@ -387,52 +388,45 @@ class JointEKF:
 
     def _acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
         """:math:`a` and its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m), (A_c)]``."""
-        if self._correction_entries:
-            return self._corrected_acceleration_and_derivatives(q, dq, tau)
-        if self._m is None:
+        if self._m is None and not self._correction_entries:
             a, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau)
             columns = [A_q, A_dq + self._friction_slope(dq, M_inv)]
             return a, columns + [M_inv] * (self._d.stop > 2 * N)
-        # With a mass m at the grasp point, u = M_1 a + b_1 per kilogram:
-        # M a + c + G = tau - m u, so a is the arm's forward dynamics at tau - m u,
-        # and implicitly (M + m M_1) da = M (arm's da at fixed torque) - m du.
-        m = float(self.kf.x[self._m, 0])
-        M = self.model.mass_matrix(q)
-        M_1, b_1 = self._payload._dynamics(q, dq)
-        L = spd_inverse(M + m * M_1)
-        a = L @ (tau - self.model.inverse_dynamics(q, dq, np.zeros(N)) - m * b_1)
-        u, u_q, u_dq, _ = self._payload._inverse_dynamics_derivatives(q, dq, a)
-        _, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau - m * u)
-        columns = [L @ (M @ A_q - m * u_q),
-                   L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
-        return a, columns + [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]]
-
-    def _corrected_acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
-        r"""The same with the mass-matrix correction :math:`\Delta M`:
-        :math:`(M + m M_1 + \Delta M)\,a = \tau - c - G - m\,b_1`."""
+        # With a mass m at the grasp point, u = M_1 a + b_1 per kilogram, and a
+        # correction dM to M: (M + dM) a + c + G = tau - m u, so a is the arm's forward
+        # dynamics at tau - m u - dM a, and implicitly
+        # (M + m M_1 + dM) da = M (arm's da at fixed torque) - m du - (d dM) a.
         m = 0.0 if self._m is None else float(self.kf.x[self._m, 0])
         M, E = self.model.mass_matrix(q), self._mass_correction_matrix()
         M_1, b_1 = self._payload._dynamics(q, dq)
+        L = self._inverse_of_corrected(M + m * M_1 + E)
+        a = L @ (tau - self.model.inverse_dynamics(q, dq, np.zeros(N)) - m * b_1)
+        u, u_q, u_dq, _ = self._payload._inverse_dynamics_derivatives(q, dq, a)
+        _, A_q, A_dq, _ = self.model.forward_dynamics_derivatives(q, dq, tau - m * u - E @ a)
+        columns = [L @ (M @ A_q - m * u_q),
+                   L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
+        columns += [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]] * (self._m is not None)
+        if self._correction_entries:
+            A_c = np.zeros((N, len(self._correction_entries)))
+            for column, (i, j) in enumerate(self._correction_entries):
+                A_c[i, column] -= a[j]
+                if i != j:
+                    A_c[j, column] -= a[i]
+            columns.append(L @ A_c)
+        return a, columns
+
+    def _inverse_of_corrected(self, A: np.ndarray) -> np.ndarray:
+        r""":math:`(M + mM_1 + \Delta M)^{-1}`, saying which options to change when the
+        correction made it indefinite."""
         try:
-            L = spd_inverse(M + m * M_1 + E)
+            return spd_inverse(A)
         except np.linalg.LinAlgError as e:
+            if not self._correction_entries:
+                raise
             raise np.linalg.LinAlgError(
                 "the mass-matrix correction made M + dM indefinite: estimate a smaller "
                 "block (mass_correction) or give it a tighter prior (mass_correction_std)"
             ) from e
-        a = L @ (tau - self.model.inverse_dynamics(q, dq, np.zeros(N)) - m * b_1)
-        u, u_q, u_dq, _ = self._payload._inverse_dynamics_derivatives(q, dq, a)
-        # (M + m M_1 + dM) da = M (arm's da at fixed torque) - m du - (d dM) a
-        _, A_q, A_dq, _ = self.model.forward_dynamics_derivatives(q, dq, tau - m * u - E @ a)
-        A_c = np.zeros((N, len(self._correction_entries)))
-        for column, (i, j) in enumerate(self._correction_entries):
-            A_c[i, column] -= a[j]
-            if i != j:
-                A_c[j, column] -= a[i]
-        columns = [L @ (M @ A_q - m * u_q),
-                   L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
-        columns += [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]] * (self._m is not None)
-        return a, columns + [L @ A_c]
 
     def _mass_correction_matrix(self) -> np.ndarray:
         r""":math:`\Delta M` from its states, shape (7, 7)."""
