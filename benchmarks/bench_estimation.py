@@ -20,8 +20,13 @@ the band scatters from one set of runs to the next, for a consistent filter too.
 the sets' runs are then taken as one Monte Carlo: its band is narrower, so it tells
 a filter's bias from the scatter of its sets.
 
+Rare starts: with the true model and the unknown 2 kg payload, the JointEKF to first
+order in the payload mass (second_order=False) beside the default, on --rare-sets
+more sets of --nees-runs seeds from 200: how many sets each keeps at or above 90 %
+of windows inside the band.
+
     python benchmarks/bench_estimation.py [--seconds 2] [--seeds 3] [--nees-runs 20]
-                                          [--seed-sets 5]
+                                          [--seed-sets 5] [--rare-sets 10]
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import argparse
 import numpy as np
 from _record import add_record_option, record
 
-from pandalab import consistency, control, filter_trials, kinematics, perception, robot, task
+from pandalab import control, filter_trials, kinematics, perception, robot, task
 from pandalab.dynamics import PandaModel
 from pandalab.estimation import JointFilter
 from pandalab.joint_ekf import SETTINGS, UNKNOWN_PAYLOAD, JointEKF
@@ -164,12 +169,40 @@ def pick_and_place_errors(joint_filter: str, seeds: int) -> dict:
             "mass_estimate_kg": float(np.median(mass)), "wall_over_sim": float(np.median(wall))}
 
 
+RARE_FIRST_SEED = 200
+"""First seed of the rare-starts test, past the seed sets (0-99) and the seeds the
+ensemble's gain was chosen on (100-139)."""
+
+
+def rare_starts(model: PandaModel, args: argparse.Namespace) -> dict:
+    """The true model's JointEKF with an unknown 2 kg payload, to first and to second
+    order in the mass, on ``args.rare_sets`` sets of ``args.nees_runs`` seeds."""
+    case = "true model, unknown 2 kg payload"
+    print(f"\nRare starts: {case}, {args.rare_sets} sets of {args.nees_runs} runs from "
+          f"seed {RARE_FIRST_SEED}; windows inside the band, per set")
+    figures = {}
+    for name, second_order in (("first order in the mass", False),
+                               ("second order (default)", True)):
+        fractions = [filter_trials.summary(closed_loop_trials(
+            "JointEKF", model, args.seconds, args.nees_runs, 2.0,
+            {**EKF_SETTINGS[case], "second_order": second_order},
+            first_seed=RARE_FIRST_SEED + k * args.nees_runs))["fraction_of_windows_inside"]
+            for k in range(args.rare_sets)]
+        at_target = sum(f >= 0.9 - 1e-9 for f in fractions)
+        figures[name] = {"fractions_inside": fractions, "mean": float(np.mean(fractions)),
+                         "sets_at_or_above_90_percent": at_target}
+        print(f"  {name:26s} " + " ".join(f"{100 * f:3.0f} %" for f in fractions)
+              + f"; {at_target} of {args.rare_sets} sets at >= 90 %")
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--nees-runs", type=int, default=20)
     parser.add_argument("--seed-sets", type=int, default=5)
+    parser.add_argument("--rare-sets", type=int, default=10)
     parser.add_argument("--pick-and-place-seeds", type=int, default=3)
     add_record_option(parser)
     args = parser.parse_args()
@@ -249,20 +282,20 @@ def main() -> None:
             fractions = [filter_trials.summary(trials)["fraction_of_windows_inside"]
                          for trials in sets]
             pooled = filter_trials.summary([trial for trials in sets for trial in trials])
-            windows = consistency.window_means(
-                np.mean([trial.nees for trials in sets for trial in trials], axis=0), 100)
+            low, high = pooled["window_nees_range"]
             figures["joint_ekf_seed_sets"][case] = {
                 "fractions_inside": fractions, "mean": float(np.mean(fractions)),
                 "sets_at_or_above_90_percent": sum(f >= 0.9 - 1e-9 for f in fractions),
                 f"all {runs} runs": {
                     "band": [pooled["band_low"], pooled["band_high"]],
-                    "window_nees_range": [float(windows.min()), float(windows.max())],
+                    "window_nees_range": pooled["window_nees_range"],
                     "fraction_inside": pooled["fraction_of_windows_inside"]}}
             print(f"  {case:48s} " + " ".join(f"{100 * f:3.0f} %" for f in fractions)
                   + f"; mean {100 * np.mean(fractions):.0f} %")
             print(f"  {'':48s} all {runs} runs: band [{pooled['band_low']:.1f}, "
-                  f"{pooled['band_high']:.1f}], windows {windows.min():.1f}-{windows.max():.1f}, "
+                  f"{pooled['band_high']:.1f}], windows {low:.1f}-{high:.1f}, "
                   f"inside {100 * pooled['fraction_of_windows_inside']:3.0f} %")
+        figures["rare_starts"] = rare_starts(model, args)
         print(f"\nAlong a pick and place (default options, 0.8 kg object, median of "
               f"{args.pick_and_place_seeds} seeds): what the baseline's dropped terms and "
               "missing disturbance state cost")

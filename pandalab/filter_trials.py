@@ -158,9 +158,10 @@ def hold(sim: PandaSim, joint_filter, model, q_d: np.ndarray, steps: int) -> Non
 def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> dict:
     """The Monte Carlo figures of seeded trials of one filter.
 
-    Returns a dict: the run-averaged NEES per ``window`` periods, its median and the
-    fraction of windows inside the two-sided 95 % band of ``len(trials)`` runs
-    (``band_low``, ``band_high``); the same fraction for the NIS; the readings the
+    Returns a dict: the run-averaged NEES per ``window`` periods, its median, its
+    smallest and largest windows (``window_nees_range``) and the fraction of windows
+    inside the two-sided 95 % band of ``len(trials)`` runs (``band_low``,
+    ``band_high``); the same fraction for the NIS; the readings the
     gate refused; and, after the first ``skip`` periods, how many times lower the
     estimate's RMS errors are than the readings' (``q_below_raw``) and than their
     finite differences' (``dq_below_finite_differences``); and each joint's NEES
@@ -175,6 +176,7 @@ def summary(trials: list[FilterTrial], window: int = 100, skip: int = 500) -> di
     reading = np.concatenate([t.reading_error[skip:] for t in trials])
     finite_difference = np.concatenate([t.finite_difference_error[skip:] for t in trials])
     return {"median_window_nees": float(np.median(nees)),
+            "window_nees_range": [float(nees.min()), float(nees.max())],
             "fraction_of_windows_inside": consistency.fraction_inside(nees, (low, high)),
             "band_low": low, "band_high": high,
             "nis_fraction_inside": consistency.fraction_inside(

@@ -26,7 +26,9 @@ and its covariance propagates with the Jacobian of that step at the estimate,
 
 :math:`P^- = F P F^\top + Q` (with the mass state, :math:`F` has one more row and
 column: the mass is constant, and :math:`\partial a/\partial m = -(M + mM_1)^{-1}
-(M_1 a + b_1)`). The model supplies the derivatives
+(M_1 a + b_1)`; and, ``second_order``, the prediction keeps :math:`a`'s curvature in
+:math:`m`, :math:`\tfrac12 a_{mm} P_{mm}` in the mean and :math:`\tfrac12 a_{mm}
+a_{mm}^\top P_{mm}^2` in the covariance). The model supplies the derivatives
 (``forward_dynamics_derivatives``: Pinocchio's analytical ones for
 :class:`~pandalab.dynamics.PandaModel`, those of the cached learned terms for
 :class:`~pandalab.control.CachedModel`). The readings are the first seven states,
@@ -170,6 +172,16 @@ class JointEKF:
         :math:`T` [s], in [10 dt, 1].
     ensemble_every : int
         Periods between two evaluations of the members, in [1, 1000].
+    second_order : bool
+        With the mass state, whether the prediction keeps the second-order term of
+        :math:`a` in :math:`m` (a truncated second-order filter along the mass):
+        :math:`\tfrac12 a_{mm} P_{mm}` added to the acceleration and
+        :math:`\tfrac12 a_{mm} a_{mm}^\top P_{mm}^2` to its covariance, with
+        :math:`a_{mm} = \partial^2 a / \partial m^2 = -2 (M + mM_1 + \Delta M)^{-1}
+        M_1\, \partial a / \partial m`. A payload of 2 kg triples the inertia that
+        joints 5 and 6 move, so :math:`a` is curved in :math:`m` while the mass is
+        uncertain; without the term, an early wrong turn of the mass estimate can
+        lock in an overconfident error.
     gate : float, optional
         Outlier gate on the squared Mahalanobis distance of a reading (the NIS):
         default the :math:`\chi^2(7)` quantile that a good reading exceeds with
@@ -207,7 +219,7 @@ class JointEKF:
                  sigma_payload: float = 0.0, mass_correction: int = 0,
                  mass_correction_std: float = 0.003, ensemble=None,
                  ensemble_gain: float = 3.0, ensemble_window: float = 0.05,
-                 ensemble_every: int = 10):
+                 ensemble_every: int = 10, second_order: bool = True):
         if not hasattr(model, "forward_dynamics_derivatives"):
             raise ValueError(f"model must offer forward_dynamics_derivatives(q, dq, tau); a "
                              f"{type(model).__name__} does not (wrap it in "
@@ -231,6 +243,7 @@ class JointEKF:
         start = self._d.stop + (payload_std is not None)
         self._c = slice(start, start + len(self._correction_entries))
         self.n = self._c.stop
+        self.second_order = bool(second_order)
         self.coulomb = None if coulomb is None else as_vector(coulomb, "coulomb", N)
         self.gate = gate_threshold(N, GATE_FALSE_ALARM) if gate is None else as_positive(
             gate, "gate", 1e6)
@@ -300,10 +313,17 @@ class JointEKF:
                 self.kf.Q[self._d, self._d] = walk * self.dt
         self._periods += 1
 
-    def _process_noise(self) -> np.ndarray:
+    def _acceleration_noise(self, cov: np.ndarray) -> np.ndarray:
+        """The (n, n) covariance of one step's ``[q, dq]`` from an acceleration noise
+        of covariance ``cov`` (7, 7): ``B cov B^T``, ``B = [dt^2 I; dt I]``."""
         dt, Q = self.dt, np.zeros((self.n, self.n))
         B = np.vstack([dt**2 * np.eye(N), dt * np.eye(N)])
-        Q[:2 * N, :2 * N] = B @ B.T * self.sigma_acc**2
+        Q[:2 * N, :2 * N] = B @ cov @ B.T
+        return Q
+
+    def _process_noise(self) -> np.ndarray:
+        dt = self.dt
+        Q = self._acceleration_noise(self.sigma_acc**2 * np.eye(N))
         size = self._d.stop - self._d.start
         Q[self._d, self._d] = np.eye(size) * self.sigma_disturbance**2 * dt
         if self._m is not None:
@@ -377,21 +397,28 @@ class JointEKF:
             tau = tau + x[self._d]
         if self.coulomb is not None:
             tau = tau - friction_estimate(self.coulomb, dq)
-        a, columns = self._acceleration_and_derivatives(q, dq, tau)
+        a, columns, a_mm = self._acceleration_and_derivatives(q, dq, tau)
+        Q = self.kf.Q
+        if a_mm is not None and self.second_order:
+            var = self.kf.P[self._m, self._m]
+            a = a + 0.5 * var * a_mm
+            Q = Q + self._acceleration_noise(0.5 * var**2 * np.outer(a_mm, a_mm))
         self._acceleration = a
         dq_next = dq + dt * a
         self.kf.x = np.r_[x[:N] + dt * dq_next, dq_next, x[2 * N:]].reshape(-1, 1)
         F = self._jacobian(columns)
         self.kf.F = F
-        self.kf.P = F @ self.kf.P @ F.T + self.kf.Q
+        self.kf.P = F @ self.kf.P @ F.T + Q
         self.kf.x_prior, self.kf.P_prior = self.kf.x.copy(), self.kf.P.copy()
 
-    def _acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list]:
-        """:math:`a` and its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m), (A_c)]``."""
+    def _acceleration_and_derivatives(self, q, dq, tau) -> tuple[np.ndarray, list,
+                                                                 np.ndarray | None]:
+        r""":math:`a`, its derivatives in the states, ``[A_q, A_dq, (A_d), (A_m), (A_c)]``,
+        and with the mass state :math:`\partial^2 a / \partial m^2` (else None)."""
         if self._m is None and not self._correction_entries:
             a, A_q, A_dq, M_inv = self.model.forward_dynamics_derivatives(q, dq, tau)
             columns = [A_q, A_dq + self._friction_slope(dq, M_inv)]
-            return a, columns + [M_inv] * (self._d.stop > 2 * N)
+            return a, columns + [M_inv] * (self._d.stop > 2 * N), None
         # With a mass m at the grasp point, u = M_1 a + b_1 per kilogram, and a
         # correction dM to M: (M + dM) a + c + G = tau - m u, so a is the arm's forward
         # dynamics at tau - m u - dM a, and implicitly
@@ -405,7 +432,8 @@ class JointEKF:
         _, A_q, A_dq, _ = self.model.forward_dynamics_derivatives(q, dq, tau - m * u - E @ a)
         columns = [L @ (M @ A_q - m * u_q),
                    L @ (M @ A_dq - m * u_dq) + self._friction_slope(dq, L)]
-        columns += [L] * (self._d.stop > 2 * N) + [-(L @ u)[:, None]] * (self._m is not None)
+        a_m = -L @ u                     # (M + m M_1 + dM) a_m = -(M_1 a + b_1)
+        columns += [L] * (self._d.stop > 2 * N) + [a_m[:, None]] * (self._m is not None)
         if self._correction_entries:
             A_c = np.zeros((N, len(self._correction_entries)))
             for column, (i, j) in enumerate(self._correction_entries):
@@ -413,7 +441,8 @@ class JointEKF:
                 if i != j:
                     A_c[j, column] -= a[i]
             columns.append(L @ A_c)
-        return a, columns
+        # differentiating once more in m: 2 M_1 a_m + (M + m M_1 + dM) a_mm = 0
+        return a, columns, None if self._m is None else -2.0 * L @ (M_1 @ a_m)
 
     def _inverse_of_corrected(self, A: np.ndarray) -> np.ndarray:
         r""":math:`(M + mM_1 + \Delta M)^{-1}`, saying which options to change when the

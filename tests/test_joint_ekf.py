@@ -37,7 +37,9 @@ def _layout(x: np.ndarray, disturbance: bool = True, payload_std=None, mass_corr
 
 
 def _predicted(model, x: np.ndarray, tau: np.ndarray, **kwargs) -> JointEKF:
-    """The filter at ``x`` (its state) after one prediction."""
+    """The filter at ``x`` (its state) after one prediction; first order unless told
+    (the second-order term depends on P, which F does not differentiate)."""
+    kwargs = {"second_order": False, **kwargs}
     f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], **kwargs)
     f.kf.x[14:, 0] = x[14:]
     f.predict(tau)
@@ -65,6 +67,40 @@ def test_F_is_the_jacobian_of_the_prediction(model, kind, cached):
                          - _predicted(arm, x - e, tau, **kwargs).kf.x[:, 0]) / (2 * h)
                         for e in np.eye(len(x)) * h], axis=1)
     assert np.allclose(f.kf.F, numeric, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("mass_correction", [0, 4])
+def test_the_second_order_prediction_has_the_mass_s_moments(model, mass_correction):
+    """With only the mass uncertain, m ~ N(1.5, 0.3^2), the one-step prediction of the
+    velocities has the mean that Gauss-Hermite quadrature over the mass gives to
+    O(P_mm^2), ten times closer than the first-order prediction's; its covariance is
+    closer too (a truncated second-order filter drops the a_m a_mmm term of the same
+    order, so not by as much)."""
+    tau, std = np.linspace(-5, 5, 7), 0.3
+    x = _layout(_state(), disturbance=False, payload_std=std, mass_correction=mass_correction)
+
+    def predicted(mass: float, second_order: bool) -> JointEKF:
+        f = JointEKF(1e-3, SIGMA_Q, model=model, q0=x[:7], dq0=x[7:14], payload_std=std,
+                     disturbance=False, mass_correction=mass_correction, sigma_acc=0.0,
+                     second_order=second_order)
+        f.kf.x[14:, 0] = np.r_[mass, x[15:]]
+        f.kf.P[:] = 0.0
+        f.kf.P[14, 14] = std**2
+        f.predict(tau)
+        return f
+
+    nodes, weights = np.polynomial.hermite_e.hermegauss(10)
+    weights = weights / weights.sum()
+    samples = np.array([predicted(1.5 + std * node, False).kf.x[7:14, 0] for node in nodes])
+    mean = weights @ samples
+    cov = (samples - mean).T @ np.diag(weights) @ (samples - mean)
+    errors = {}
+    for second_order in (False, True):
+        f = predicted(1.5, second_order)
+        errors[second_order] = (np.abs(f.kf.x[7:14, 0] - mean).max() / np.abs(mean).max(),
+                                np.abs(f.kf.P[7:14, 7:14] - cov).max() / np.abs(cov).max())
+    (mean_1, cov_1), (mean_2, cov_2) = errors[False], errors[True]
+    assert mean_2 < mean_1 / 10 and cov_2 < cov_1, errors
 
 
 def test_learned_model_derivatives_match_the_terms_they_come_from(model):
@@ -101,11 +137,28 @@ def test_the_filter_in_the_loop_is_consistent_with_the_true_model(model):
               for seed in range(8)]
     figures = filter_trials.summary(trials)
     assert figures["fraction_of_windows_inside"] >= 0.8
+    low, high = figures["window_nees_range"]
+    assert low <= figures["median_window_nees"] <= high
     assert figures["nis_fraction_inside"] >= 0.9
     assert figures["readings_refused"] == 0
     assert figures["q_below_raw"] >= 5 and figures["dq_below_finite_differences"] >= 10
     # each joint's own (q_i, dq_i) NEES has mean 2 (8 runs x 0.5 s scatter it by ~0.5)
     assert all(1.0 < nees < 4.0 for nees in figures["joint_nees"]), figures["joint_nees"]
+
+
+def test_the_mass_s_curvature_keeps_a_bad_start_from_locking_in(model):
+    """Seed 249 of the benchmark's Monte Carlo starts with its velocity estimate 25
+    mrad/s off on joint 2 and its mass 0.5 kg off: to first order the mass estimate
+    turns the wrong way, and the filter stays overconfident by an order of magnitude;
+    with the second-order term its windows stay in one run's band."""
+    band = consistency.chi2_band(14, 1)
+    windows = {}
+    for second_order in (False, True):
+        make = _ekf(model, **SETTINGS["true"], **UNKNOWN_PAYLOAD, second_order=second_order)
+        trial = filter_trials.run(make, model, 249, seconds=1.0, payload=2.0)
+        windows[second_order] = consistency.window_means(trial.nees, 100)
+    assert windows[False].max() > 3 * band[1], windows[False]
+    assert consistency.fraction_inside(windows[True], band) >= 0.9, windows[True]
 
 
 def test_a_joint_nees_is_the_nees_of_its_own_two_states():
@@ -167,6 +220,8 @@ def test_with_an_unknown_payload_the_filter_stays_consistent_and_finds_its_mass(
                                 seed, seconds=1.0, payload=2.0) for seed in range(8)]
     figures = filter_trials.summary(trials)
     assert figures["fraction_of_windows_inside"] >= 0.8
+    low, high = figures["window_nees_range"]
+    assert low <= figures["median_window_nees"] <= high
     assert figures["readings_refused"] == 0
     for trial in trials:
         m, std = trial.payload_estimate[-1], trial.payload_std[-1]
