@@ -99,8 +99,9 @@ UNKNOWN_PAYLOAD = {"payload_mean": robot.RATED_PAYLOAD_KG / 2,
                    "payload_std": robot.RATED_PAYLOAD_KG / 12**0.5}
 """Keyword arguments of :class:`JointEKF`'s prior on a payload of unknown mass: the
 mean and standard deviation of a mass uniform on [0, the rated payload]. (A prior
-centred on the bound 0 is not Gaussian once projected on [0, :data:`MAX_PAYLOAD`]:
-the filter then lags the true mass with a covariance that shrinks too fast.)"""
+centred on the bound 0 puts half its probability below it; to first order in the
+mass, ``second_order=False``, the filter then lags the true mass with a covariance
+that shrinks too fast.)"""
 
 MAX_PAYLOAD = 10.0
 """Largest payload mass the filter's mass state may take [kg]."""
