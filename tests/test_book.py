@@ -100,6 +100,16 @@ def test_notebook_is_stored_without_outputs(path):
 
 
 @pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
+def test_every_cell_has_its_own_id(path):
+    # nbformat 4.5 requires ids; without them nbformat warns on every read.
+    nb = json.loads(path.read_text())
+    ids = [cell.get("id") for cell in nb["cells"]]
+    missing = [i for i, cell_id in enumerate(ids) if not cell_id]
+    assert not missing, f"cells {missing} have no id: run nbformat's normalize() on {path.name}"
+    assert len(set(ids)) == len(ids), f"{path.name} repeats a cell id"
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.relative_to(BOOK).as_posix())
 def test_notebook_opens_with_a_title(path):
     nb = json.loads(path.read_text())
     assert nb["cells"], "empty notebook"
