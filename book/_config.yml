@@ -77,6 +77,9 @@ sphinx:
   config:
     # A notebook that raises fails the build (default: only a warning).
     nb_execution_raise_on_error: true
+    # A cell's printed lines in one output box (each print that reaches the kernel
+    # as its own message would otherwise be a box of its own).
+    nb_merge_streams: true
     # Markdown outputs (viz.table) are MyST, like the pages: tables and math render.
     nb_render_markdown_format: myst
     # Copied as is to the site root: meshcat replays (replays/) written by the

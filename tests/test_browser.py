@@ -279,6 +279,18 @@ def _notebook_pages(site: Path) -> list[str]:
 PROVENANCE = re.compile(r'<table class="pandalab-provenance" data-provenance="([^"]*)"')
 
 
+def test_every_cell_prints_into_one_box(site):
+    # (book/_config.yml: nb_merge_streams) A cell's printed lines read as one output.
+    problems = []
+    for page in _notebook_pages(site):
+        text = (site / page).read_text(errors="replace")
+        for i, output in enumerate(text.split('<div class="cell_output')[1:]):
+            streams = output.count('<div class="output stream')
+            if streams > 1:
+                problems.append(f"{page}: output {i + 1} in {streams} boxes")
+    assert not problems, "\n".join(problems)
+
+
 def test_every_notebook_page_shows_its_provenance(site):
     # pandalab.provenance's block, as executed: version, commit, date, seeds, time.
     import html as html_lib
