@@ -230,6 +230,8 @@ class JointEKF:
                              "O(tolerance) at each refresh, torque jumps the filter cannot "
                              "explain; build it with first_order=True")
         self.dt = as_positive(dt, "dt", 1.0)
+        # one period's [q, dq] per unit of acceleration: B = [dt^2 I; dt I]
+        self._B = np.vstack([self.dt**2 * np.eye(N), self.dt * np.eye(N)])
         self.sigma_q = as_std(sigma_q, "sigma_q", 1.0)
         self.model = model
         self.sigma_acc = as_positive(sigma_acc, "sigma_acc", 1e4, allow_zero=True)
@@ -314,17 +316,9 @@ class JointEKF:
                 self.kf.Q[self._d, self._d] = walk * self.dt
         self._periods += 1
 
-    def _acceleration_noise(self, cov: np.ndarray) -> np.ndarray:
-        """The (n, n) covariance of one step's ``[q, dq]`` from an acceleration noise
-        of covariance ``cov`` (7, 7): ``B cov B^T``, ``B = [dt^2 I; dt I]``."""
-        dt, Q = self.dt, np.zeros((self.n, self.n))
-        B = np.vstack([dt**2 * np.eye(N), dt * np.eye(N)])
-        Q[:2 * N, :2 * N] = B @ cov @ B.T
-        return Q
-
     def _process_noise(self) -> np.ndarray:
-        dt = self.dt
-        Q = self._acceleration_noise(self.sigma_acc**2 * np.eye(N))
+        dt, Q = self.dt, np.zeros((self.n, self.n))
+        Q[:2 * N, :2 * N] = self._B @ self._B.T * self.sigma_acc**2
         size = self._d.stop - self._d.start
         Q[self._d, self._d] = np.eye(size) * self.sigma_disturbance**2 * dt
         if self._m is not None:
@@ -403,7 +397,9 @@ class JointEKF:
         if a_mm is not None and self.second_order:
             var = self.kf.P[self._m, self._m]
             a = a + 0.5 * var * a_mm
-            Q = Q + self._acceleration_noise(0.5 * var**2 * np.outer(a_mm, a_mm))
+            g = self._B @ a_mm          # B (var^2 a_mm a_mm' / 2) B', of rank one
+            Q = Q.copy()
+            Q[:2 * N, :2 * N] += 0.5 * var**2 * np.outer(g, g)
         self._acceleration = a
         dq_next = dq + dt * a
         self.kf.x = np.r_[x[:N] + dt * dq_next, dq_next, x[2 * N:]].reshape(-1, 1)
