@@ -179,7 +179,8 @@ def test_ellipsoid_quantile_names_the_one_dimensional_threshold_and_the_box():
     assert not one_d and "one-dimensional" in one_d.message
     assert "box" in check.ellipsoid_quantile(3 * 1.96**2, 3, 0.95).message
     assert "square root" in check.ellipsoid_quantile(np.sqrt(7.8147), 3, 0.95).message
-    assert "no answer yet" in check.ellipsoid_quantile(None).message
+    assert (check.ellipsoid_quantile(None).message
+            == "no answer yet: replace None with your ellipsoid threshold")
 
 
 def test_bias_floor_std_names_an_inverted_pixel_size_and_a_square_root_of_n():
@@ -189,6 +190,8 @@ def test_bias_floor_std_names_an_inverted_pixel_size_and_a_square_root_of_n():
     assert "angle" in check.bias_floor_std(0.4 / 144.85, *args).message
     assert "average away" in check.bias_floor_std(0.4 * 0.45 / 144.85 / np.sqrt(20),
                                                   *args).message
+    assert (check.bias_floor_std(None, *args).message
+            == "no answer yet: replace None with your floor's standard deviation")
 
 
 def test_overconfidence_fix_accepts_the_bias_state_and_explains_every_other():

@@ -208,7 +208,7 @@ def ellipsoid_quantile(answer, dof: int = 3, level: float = 0.95) -> CheckResult
     :math:`e^\top P^{-1} e \le c` of a ``dof``-dimensional Gaussian estimate: the
     ``level`` quantile of :math:`\chi^2(\text{dof})`."""
     expected = float(stats.chi2.ppf(level, dof))
-    return _compare_with_hints(answer, expected, "the ellipsoid's threshold", [
+    return _compare_with_hints(answer, expected, "ellipsoid threshold", [
         (stats.norm.ppf(0.5 + level / 2) ** 2, "that is the one-dimensional threshold "
          "(±1.96 σ squared); in 3-D the squared distance e'P⁻¹e sums three squared "
          "standard normals, a chi-square with 3 degrees of freedom"),
@@ -228,7 +228,7 @@ def bias_floor_std(answer, sigma_bias_pixel: float, depth: float, fx: float) -> 
     shares a centroid error of standard deviation ``sigma_bias_pixel`` [px], at
     ``depth`` [m] with focal length ``fx`` [px]: :math:`\sigma_b z / f_x`."""
     expected = sigma_bias_pixel * depth / fx
-    return _compare_with_hints(answer, expected, "the floor's standard deviation", [
+    return _compare_with_hints(answer, expected, "floor's standard deviation", [
         (sigma_bias_pixel * fx / depth, "a pixel at depth z spans z/f_x metres, not "
                                         "f_x/z: multiply by the depth, divide by f_x"),
         (sigma_bias_pixel / fx, "that is the angle [rad]; times the depth it is a "
