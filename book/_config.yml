@@ -70,6 +70,7 @@ sphinx:
     reading_time: _ext    # "Reading time: about N min" under every chapter's title
     diagram_pages: _ext   # {pandalab-diagram}: pandalab.diagrams drawn into a page
     provenance_pages: _ext   # each notebook's provenance block, tabled in the appendix
+    math_nowrap: _ext     # no line starts with the comma or bracket after a formula
   extra_extensions:
     - sphinx.ext.autodoc
     - sphinx.ext.napoleon

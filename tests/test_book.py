@@ -228,13 +228,36 @@ def test_offline_pages_extension_is_loaded():
     assert path in _config()["exclude_patterns"]
 
 
-def _launch_links():
+def _extension(name: str):
+    """A local Sphinx extension of book/_config.yml, imported from its file."""
     spec = importlib.util.spec_from_file_location(
-        "launch_links", BOOK / _config()["sphinx"]["local_extensions"]["launch_links"]
-        / "launch_links.py")
+        name, BOOK / _config()["sphinx"]["local_extensions"][name] / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _launch_links():
+    return _extension("launch_links")
+
+
+def test_an_inline_formula_keeps_the_characters_that_touch_it():
+    from docutils import nodes
+
+    nowrap = _extension("math_nowrap")
+    paragraph = nodes.paragraph("", "", nodes.Text("gives ("), nodes.math("", "F"),
+                                nodes.Text("), so "), nodes.math("", "B"),
+                                nodes.Text(" and "), nodes.math("", "M"), nodes.Text("'s"))
+    title = nodes.title("", "", nodes.Text("Tuning "), nodes.math("", "Q"), nodes.Text(":"))
+    document = nodes.document(None, None)
+    document += [paragraph, title]
+    nowrap.glue_all(document)
+    spans = [(c.astext(), c["classes"]) for c in paragraph if isinstance(c, nodes.inline)]
+    assert spans == [("(F),", [nowrap.HTML_CLASS]), ("M's", [nowrap.HTML_CLASS])]
+    assert paragraph.astext() == "gives (F), so B and M's"     # the text is unchanged
+    assert [type(c) for c in title] == [nodes.Text, nodes.math, nodes.Text]
+    nowrap.glue_all(document)                                   # a second pass: no change
+    assert len([c for c in paragraph if isinstance(c, nodes.inline)]) == 2
 
 
 def test_launch_buttons_are_left_out_while_the_repository_is_the_placeholder():

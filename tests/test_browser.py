@@ -664,8 +664,29 @@ LAYOUT_JS = r"""
                   [!/check\.\w+\(\s*answer\b/.test(source), 'calls no checker with answer']];
     for (const [bad, why] of what) if (bad) exercises.push(`${why}: ${short(source)}`);
   }
+  // Inline math and the characters glued to it (a comma, a closing bracket, "'s")
+  // on one line, as in print: a line of prose never starts with them.
+  const orphans = [];
+  for (const m of main.querySelectorAll('mjx-container:not([display="true"])')) {
+    const math = m.getBoundingClientRect();
+    if (!math.height) continue;
+    for (const [side, node] of [['after', m.parentElement.nextSibling],
+                                ['before', m.parentElement.previousSibling]]) {
+      if (!node || node.nodeType !== Node.TEXT_NODE || !node.textContent) continue;
+      const t = node.textContent, at = side === 'after' ? 0 : t.length - 1;
+      if (/\s/.test(t[at])) continue;
+      const range = document.createRange();
+      range.setStart(node, at);
+      range.setEnd(node, at + 1);
+      const glyph = range.getBoundingClientRect();
+      if (glyph.height && (glyph.bottom <= math.top || glyph.top >= math.bottom)) {
+        orphans.push(`${side} ${short(m.getAttribute('aria-label') || text(m))}: `
+                     + short(side === 'after' ? t : t.slice(-40)));
+      }
+    }
+  }
   const readingTime = !!main.querySelector('.pandalab-reading-time');
-  return {overflow, rawTeX, pipeTables, warnings, figures, exercises, readingTime};
+  return {overflow, rawTeX, pipeTables, warnings, figures, exercises, orphans, readingTime};
 })()
 """
 
@@ -712,7 +733,8 @@ def layout_problems(layout: dict, page: str) -> list[str]:
                 for what, key in (("cut off", "overflow"), ("raw TeX", "rawTeX"),
                                   ("a pipe table as text", "pipeTables"),
                                   ("a warning in an output", "warnings"),
-                                  ("figure", "figures"), ("exercise", "exercises"))
+                                  ("figure", "figures"), ("exercise", "exercises"),
+                                  ("broken from its math", "orphans"))
                 for item in layout[key]]
     if not layout["readingTime"]:
         problems.append(f"{page}: no reading time under the title")
