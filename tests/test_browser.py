@@ -745,7 +745,8 @@ def test_every_page_reads_cleanly(site, base_url, tab):
     # The standard every page keeps (issue 15, item 8): no code, output, formula
     # or table wider than its box; no raw TeX or pipe-table text; no warning in
     # an output; every figure an SVG or a 2x image, with a caption; no exercise
-    # cell that shows its reference answer; a reading time on every chapter.
+    # cell that shows its reference answer; no line broken between a formula and
+    # the comma or bracket that touches it; a reading time on every chapter.
     # PANDALAB_LAYOUT_PAGES="a.html b.html" checks only those, with a screenshot of
     # each whole page (for an author reading a few pages as the reader sees them).
     chosen = os.environ.get("PANDALAB_LAYOUT_PAGES", "").split()
