@@ -48,6 +48,9 @@ def test_results_render_in_notebooks():
     ok = check.CheckResult(True, "fine")
     assert str(ok).startswith("Correct")
     assert "Not yet" in check.CheckResult(False, "no")._repr_markdown_()
+    waiting = check.compare(None, np.zeros(3), "gain K")
+    assert not waiting and str(waiting).startswith("Not yet: no answer yet")
+    assert waiting._repr_markdown_() == "**Your turn:** replace None with your gain K"
 
 
 def test_choice_explains_the_option_picked_and_refuses_others():

@@ -33,12 +33,24 @@ def exercise(kind: str) -> Callable[[F], F]:
     return register
 
 
+NO_ANSWER = "no answer yet: "
+
+
 @dataclass(frozen=True)
 class CheckResult:
-    """Outcome of a self-check: ``passed`` and a message that explains it."""
+    """Outcome of a self-check: ``passed`` and a message that explains it.
+
+    >>> print(CheckResult.no_answer("replace None with your gain K"))
+    Not yet: no answer yet: replace None with your gain K
+    """
 
     passed: bool
     message: str
+
+    @classmethod
+    def no_answer(cls, hint: str) -> CheckResult:
+        """The result while ``answer`` is still None; ``hint`` says what to put there."""
+        return cls(False, NO_ANSWER + hint)
 
     def __bool__(self) -> bool:
         return self.passed
@@ -47,6 +59,9 @@ class CheckResult:
         return ("Correct: " if self.passed else "Not yet: ") + self.message
 
     def _repr_markdown_(self) -> str:
+        # In a notebook: a missing answer is the reader's turn, not a wrong answer.
+        if not self.passed and self.message.startswith(NO_ANSWER):
+            return "**Your turn:** " + self.message.removeprefix(NO_ANSWER)
         return ("✅ **Correct.** " if self.passed else "❌ **Not yet.** ") + self.message
 
     __repr__ = __str__
@@ -78,7 +93,7 @@ def compare(answer, expected, name: str, rtol: float = 1e-6, atol: float = 1e-9)
     """
     expected = np.asarray(expected, dtype=float)
     if answer is None:
-        return CheckResult(False, f"no answer yet: replace None with your {name}")
+        return CheckResult.no_answer(f"replace None with your {name}")
     try:
         arr = np.asarray(answer, dtype=float)
     except (TypeError, ValueError):
@@ -124,7 +139,7 @@ def choice(answer, correct: str, options: Mapping[str, str], name: str) -> Check
     """
     if answer is None:
         keys = ", ".join(repr(k) for k in options)
-        return CheckResult(False, f"no answer yet: set answer to one of {keys} ({name})")
+        return CheckResult.no_answer(f"set answer to one of {keys} ({name})")
     key = str(answer).strip().lower()
     if key not in options:
         keys = ", ".join(repr(k) for k in options)

@@ -58,7 +58,7 @@ def heaviest_gravity_joint(answer) -> CheckResult:
         G = model.gravity(robot.Q_READY)
     expected = int(np.argmax(np.abs(G))) + 1
     if answer is None:
-        return CheckResult(False, "no answer yet: replace None with a joint number")
+        return CheckResult.no_answer("replace None with a joint number")
     if answer == expected:
         return CheckResult(True, f"joint {expected} holds {abs(G[expected - 1]):.1f} N m")
     if answer == expected - 1:
@@ -227,7 +227,7 @@ def base_parameter_count(answer, n: int) -> CheckResult:
     expected = len(symbolic.regressor(arm)[1])
     name = f"base-parameter count for n = {n}"
     if answer is None:
-        return CheckResult(False, f"no answer yet: replace None with your {name}")
+        return CheckResult.no_answer(f"replace None with your {name}")
     if isinstance(answer, bool) or not isinstance(answer, int | np.integer):
         return CheckResult(False, f"{name}: answer with an int, got {answer!r}")
     if answer == expected:

@@ -428,7 +428,7 @@ def configuration_is_free(answer, q, wall_centre, wall_size,
         expected = bool(checker.is_free(q))
         clearance = checker.distance(q)
     if answer is None:
-        return CheckResult(False, "no answer yet: replace None with True or False")
+        return CheckResult.no_answer("replace None with True or False")
     if not isinstance(answer, bool | np.bool_):
         return CheckResult(False, f"answer with True or False, got {answer!r}")
     if bool(answer) == expected:
