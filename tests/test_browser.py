@@ -680,7 +680,7 @@ LAYOUT_JS = r"""
       range.setEnd(node, at + 1);
       const glyph = range.getBoundingClientRect();
       if (glyph.height && (glyph.bottom <= math.top || glyph.top >= math.bottom)) {
-        orphans.push(`${side} ${short(m.getAttribute('aria-label') || text(m))}: `
+        orphans.push(`${side} ${short(text(m))}: `
                      + short(side === 'after' ? t : t.slice(-40)));
       }
     }

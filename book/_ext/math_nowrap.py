@@ -50,13 +50,11 @@ def glue(math: nodes.math) -> None:
         _shorten(parent, after, after.astext()[len(tail):])
     if head:
         _shorten(parent, before, before.astext()[:-len(head)])
-    at = parent.index(math)
-    parent.remove(math)
     span = nodes.inline(classes=[HTML_CLASS])
+    parent.replace(math, span)
     span.extend([nodes.Text(head)] if head else [])
     span.append(math)
     span.extend([nodes.Text(tail)] if tail else [])
-    parent.insert(at, span)
 
 
 def glue_all(doctree: nodes.document) -> None:
