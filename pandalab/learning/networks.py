@@ -32,8 +32,8 @@ learn instead of seven. Three choices of :math:`\hat V`:
 
 Mass matrix (:class:`MassNet`). Symmetric positive definite by construction,
 :math:`\hat M = D\,(\cdot)\,D + \epsilon I` with a factor product inside and
-:math:`D = \mathrm{diag}(\sqrt{\overline{M_{jj}}})` from the training data (the
-diagonal spans 0.007 to 2.3 kg m^2). Three factors:
+:math:`D = \mathrm{diag}(d_j)`, :math:`d_j^2` the mean of :math:`M_{jj}` over the
+training data (the diagonal spans 0.007 to 3.7 kg m^2). Three factors:
 
 * ``"kinematic"`` (default): the kinetic energy of a serial chain of revolute
   joints, :math:`\tfrac12 \dot q^\top M \dot q = \tfrac12 \sum_b \lVert U_b V_b(q)

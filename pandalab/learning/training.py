@@ -306,10 +306,10 @@ def train_mass(ds: MassDataset, *, seed: int = 0, hidden=(64, 64), activation: s
 
     .. math:: \ell = \overline{\lVert D^{-1} (\hat M(q) - M) D^{-1} \rVert_F^2}
 
-    The Frobenius error in the units of :math:`D` (the per-joint scale
-    :math:`\sqrt{\overline{M_{jj}}}` of the training data): without it the
-    shoulder's 2 kg m^2 entries drown the wrist's 0.007 kg m^2, which the plain
-    Frobenius loss then learns with errors near 100%.
+    The Frobenius error in the units of :math:`D` (the per-joint scale, the square
+    root of the mean of :math:`M_{jj}` over the training data): without it the
+    shoulder's entries of up to 3.7 kg m^2 drown the wrist's 0.007 kg m^2, which
+    the plain Frobenius loss then learns with errors near 100%.
     The split, phases, early stopping and the remaining arguments are those of
     :func:`train_gravity`; ``hidden``, ``activation``, ``structure``, ``eps`` and
     ``width`` go to :class:`MassNet`.
