@@ -372,6 +372,9 @@ def test_exercises_hide_their_answers_and_one_asks_why(path):
     cells = _code_cells(path)
     exercises = [c for c in cells if EXERCISE_TAG in _tags(c)]
     assert exercises, "no cell tagged 'exercise'"
+    untagged = [c["source"][:60] for c in cells if EXERCISE_TAG not in _tags(c)
+                and re.search(r"^answer = None", c["source"], re.M)]
+    assert not untagged, f"an exercise cell not tagged 'exercise' (its solution shows): {untagged}"
     kinds = []
     for k, cell in enumerate(cells):
         if EXERCISE_TAG not in _tags(cell):

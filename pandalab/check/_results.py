@@ -88,6 +88,8 @@ def compare(answer, expected, name: str, rtol: float = 1e-6, atol: float = 1e-9)
 
     >>> compare([1.0, 2.0], np.array([1.0, 2.0]), "x").passed
     True
+    >>> print(compare(1e-12, 0.0, "residual", rtol=0.0, atol=1e-8))
+    Correct: residual matches the reference (atol 1e-08)
     >>> print(compare([1.0], np.array([1.0, 2.0]), "x"))
     Not yet: x should have shape (2,), got (1,)
     """
@@ -104,7 +106,8 @@ def compare(answer, expected, name: str, rtol: float = 1e-6, atol: float = 1e-9)
     if not np.all(np.isfinite(arr)):
         return CheckResult(False, f"{name} contains NaN or inf")
     if np.allclose(arr, expected, rtol=rtol, atol=atol):
-        return CheckResult(True, f"{name} matches the reference (rtol {rtol:g})")
+        tolerance = f"rtol {rtol:g}" if rtol else f"atol {atol:g}"   # the one that binds
+        return CheckResult(True, f"{name} matches the reference ({tolerance})")
     slip = _diagnose(arr, expected, rtol, atol)
     err = np.abs(arr - expected)
     worst = np.unravel_index(int(np.argmax(err)), err.shape) if err.ndim else ()
