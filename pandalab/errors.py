@@ -30,11 +30,22 @@ class IKError(PandalabError):
 
 
 class PlanningError(PandalabError):
-    """A planner gave up; ``reason`` says why (e.g. ``"time budget"``)."""
+    """A planner gave up; ``reason`` says why (e.g. ``"time budget"``).
 
-    def __init__(self, reason: str, iterations: int = 0, closest: float = float("nan")):
-        super().__init__(f"planning failed: {reason} after {iterations} iterations "
-                         f"(closest distance {closest:.3g})")
+    ``iterations`` is how many it ran and ``closest`` the smallest distance its search
+    reached [rad]: None for a query refused before any search (``"goal in
+    collision"``).
+
+    >>> print(PlanningError("goal in collision"))
+    planning failed: goal in collision
+    >>> print(PlanningError("iteration budget", 5, 1.19))
+    planning failed: iteration budget after 5 iterations (closest distance 1.19 rad)
+    """
+
+    def __init__(self, reason: str, iterations: int = 0, closest: float | None = None):
+        searched = "" if closest is None else (
+            f" after {iterations} iterations (closest distance {closest:.3g} rad)")
+        super().__init__(f"planning failed: {reason}{searched}")
         self.reason = reason
         self.iterations = iterations
         self.closest = closest

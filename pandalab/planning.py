@@ -356,7 +356,7 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
         ``reason`` is ``"start outside joint limits"``, ``"goal outside joint
         limits"``, ``"start in collision"``, ``"goal in collision"`` (at once),
         ``"iteration budget"`` or ``"time budget"``; ``closest`` is the smallest
-        distance of the tree to the goal [rad].
+        distance of the tree to the goal [rad] (None when refused at once).
     """
     step, resolution = _check_step(step, resolution)
     goal_bias = as_positive(goal_bias, "goal_bias", 1.0, allow_zero=True)
@@ -430,7 +430,7 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
         ``reason`` is ``"start outside joint limits"``, ``"goal outside joint
         limits"``, ``"start in collision"``, ``"goal in collision"`` (at once),
         ``"iteration budget"`` or ``"time budget"``; ``closest`` is the smallest
-        joint-space gap between the two trees seen [rad].
+        joint-space gap between the two trees seen [rad] (None when refused at once).
 
     Examples
     --------

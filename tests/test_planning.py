@@ -278,6 +278,7 @@ def test_infeasible_queries_fail_at_once(planner, checker):
         with pytest.raises(PlanningError, match=reason) as info:
             planner(q_start, q_goal, checker.is_free, rng=0)
         assert info.value.reason == reason and info.value.iterations == 0
+        assert info.value.closest is None and str(info.value) == f"planning failed: {reason}"
     beyond = Q_START.copy()
     beyond[0] = 3.0
     with pytest.raises(PlanningError) as info:
