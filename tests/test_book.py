@@ -162,6 +162,18 @@ def _markdown_text() -> str:
     return "\n".join(parts)
 
 
+INLINE_BAR_LIMIT = 12   # characters of TeX under an inline \overline
+
+
+def test_no_inline_formula_draws_a_bar_over_a_long_expression():
+    # Inline, the bar of \overline{...} over a tall expression sits just under the line
+    # above and reads as an underline of its words; a mean is written out there.
+    inline = re.findall(r"(?<![$\\])\$([^$\n]+)\$(?!\$)", _markdown_text())
+    long = [m for m in inline for arg in re.findall(r"\\overline\{((?:[^{}]|\{[^{}]*\})*)\}", m)
+            if len(arg) > INLINE_BAR_LIMIT]
+    assert not long, f"a long inline \\overline (write 'the mean of ...'): {long}"
+
+
 def test_every_citation_is_in_references_bib():
     bib = (BOOK / "references.bib").read_text()
     keys = set(re.findall(r"^@\w+\{([^,\s]+),", bib, re.M))
