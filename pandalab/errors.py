@@ -66,7 +66,8 @@ class CheckpointError(PandalabError, ValueError):
     Attributes
     ----------
     path : pathlib.Path
-    expected, found : str
+    expected : str
+    found : str
     """
 
     def __init__(self, path: os.PathLike | str, expected: str, found: str):

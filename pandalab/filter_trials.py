@@ -58,12 +58,16 @@ class FilterTrial:
         filter; it says which joints a wrong :math:`Q` misjudges.
     error : ndarray, shape (K, 14)
         :math:`e` [rad, rad/s].
-    reading_error, finite_difference_error : ndarray, shape (K, 7)
-        The reading's error [rad] and that of its one-step finite difference
-        [rad/s] (the first row: the reading over one period from rest).
-    payload_estimate, payload_std : ndarray, shape (K,) or None
-        The filter's mass estimate and its standard deviation [kg], for a filter
-        with a mass state (``has_payload_state``).
+    reading_error : ndarray, shape (K, 7)
+        The reading's error [rad].
+    finite_difference_error : ndarray, shape (K, 7)
+        The error of the reading's one-step finite difference [rad/s] (the first
+        row: the reading over one period from rest).
+    payload_estimate : ndarray, shape (K,) or None
+        The filter's mass estimate [kg], for a filter with a mass state
+        (``has_payload_state``).
+    payload_std : ndarray, shape (K,) or None
+        Its standard deviation [kg].
     rejected : int
         Readings the filter's gate refused.
     """

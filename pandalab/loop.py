@@ -57,8 +57,11 @@ class RobotSoftware:
 
     Attributes
     ----------
-    q, dq : ndarray, shape (7,)
-        What the controller was given in the last period (estimate or reading).
+    q : ndarray, shape (7,)
+        The joint angles the controller was given in the last period (estimate
+        or reading) [rad].
+    dq : ndarray, shape (7,)
+        The velocities it was given [rad/s].
     k : int
         Periods since :meth:`follow` was last called.
 
@@ -189,12 +192,18 @@ class RunLog:
     ----------
     t : ndarray, shape (K,)
         Time since the start [s].
-    q, dq : ndarray, shape (K, 7)
-        The true joint state (for evaluation and replays).
-    q_d, dq_d : ndarray, shape (K, 7)
-        The reference.
-    q_est, dq_est : ndarray, shape (K, 7)
-        What the controller was given as q and dq (reading or filter estimate).
+    q : ndarray, shape (K, 7)
+        The true joint angles (for evaluation and replays) [rad].
+    dq : ndarray, shape (K, 7)
+        The true joint velocities [rad/s].
+    q_d : ndarray, shape (K, 7)
+        The reference [rad].
+    dq_d : ndarray, shape (K, 7)
+        The reference's velocity [rad/s].
+    q_est : ndarray, shape (K, 7)
+        What the controller was given as q (reading or filter estimate) [rad].
+    dq_est : ndarray, shape (K, 7)
+        What it was given as dq [rad/s].
     tau : ndarray, shape (K, 7)
         The commanded (clipped) torque [N m].
     m_hat : ndarray, shape (K,)

@@ -161,8 +161,10 @@ class TaskOptions:
     torque_noise_std : float
         Noise of the joint torque sensors [N m], which weigh the object
         (:func:`pandalab.weighing.tare`).
-    depth_noise_std, rgb_noise_std : float
-        Camera noise [m], [0-255 levels].
+    depth_noise_std : float
+        Camera depth noise [m].
+    rgb_noise_std : float
+        Camera colour noise [0-255 levels].
     speed : float
         Fraction of the velocity and acceleration limits for the free motions.
     planning_attempts : int
@@ -326,8 +328,10 @@ class PickPlaceResult:
         the arm model enters only through the small difference of the two
         configurations. The rated-payload check reads it. None if the run stopped
         before; its mass is :attr:`weighed_mass_kg`.
-    sim_time_s, wall_time_s : float
-        Simulated and wall-clock duration [s].
+    sim_time_s : float
+        Simulated duration [s].
+    wall_time_s : float
+        Wall-clock duration [s].
     object_estimate : ndarray, shape (3,) or None
         Where the camera put the object's centre [m].
     object_estimate_error_m : float or None

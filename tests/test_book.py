@@ -149,6 +149,22 @@ def test_extensions_for_the_api_pages():
         assert ext in extensions
 
 
+ATTRIBUTES = re.compile(r"\n( *)Attributes\n\1-{5,}\n(.*?)"
+                        r"(?=\n\1[A-Z][a-z]+\n\1-{5,}|\"\"\")", re.S)   # up to the next section
+
+
+def test_api_attributes_name_one_attribute_each():
+    # In an Attributes section napoleon reads "q, dq : ndarray" as the attribute dq of
+    # type "q,": the API page loses the type and one name. Parameters may share a line.
+    shared = []
+    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
+        for match in ATTRIBUTES.finditer(path.read_text()):
+            indent = match.group(1)
+            shared += [f"{path.name}: {line.strip()}" for line in match.group(2).splitlines()
+                       if re.match(rf"{indent}\w+(, *\w+)+ *:", line)]
+    assert not shared, f"one attribute per entry: {shared}"
+
+
 def _markdown_text() -> str:
     parts = []
     for p in _sources():

@@ -278,11 +278,13 @@ class GravityNet(nn.Module):
 
     Attributes
     ----------
-    offset, scale : Tensor, shape (7,)
-        Output offset and scale [N m], set from the training labels by
-        :func:`train_gravity` and saved with the weights (buffers). In the
-        potential structures the offset is zero and the scale the same for every
-        joint: a per-joint factor would make the field non-conservative.
+    offset : Tensor, shape (7,)
+        Output offset [N m], set from the training labels by :func:`train_gravity`
+        and saved with the weights (a buffer); zero in the potential structures.
+    scale : Tensor, shape (7,)
+        Output scale [N m], set and saved the same way. In the potential structures
+        it is the same for every joint: a per-joint factor would make the field
+        non-conservative.
 
     Examples
     --------
