@@ -1,4 +1,4 @@
-r"""Joint-space controllers, and the loop that runs them on the simulated arm.
+r"""Joint-space control laws on the robot's model, and the payload's regressor.
 
 Four laws, each taking the robot's model as a parameter (the true arm,
 :class:`~pandalab.dynamics.PandaModel`, or the learned

@@ -230,7 +230,7 @@ def pipeline(highlight: str | None = None, ax: Axes | None = None) -> Axes:
     >>> pipeline(highlight="controls")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: highlight = 'controls' is not one of 'modeling', 'perception-planning', ...
+    ValueError: highlight = 'controls' is not one of 'modeling', ...
     """
     _check_highlight(highlight)
     on = _PART_BLOCKS.get(highlight, set())
@@ -523,7 +523,8 @@ def two_link_arm(q=(0.6, 0.5), ax: Axes | None = None) -> Axes:
     --------
     >>> import matplotlib.pyplot as plt
     >>> ax = two_link_arm((0.0, np.pi / 2))
-    >>> [line for line in ax.get_lines() if line.get_gid() == "links"][0].get_xydata().round(3)
+    >>> (links,) = [line for line in ax.get_lines() if line.get_gid() == "links"]
+    >>> links.get_xydata().round(3)
     array([[0. , 0. ],
            [0.5, 0. ],
            [0.5, 0.4]])

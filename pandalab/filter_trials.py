@@ -15,8 +15,9 @@ Examples
 >>> from pandalab.dynamics import PandaModel
 >>> from pandalab.estimation import JointFilter
 >>> with PandaModel() as model:
-...     trial = run(lambda q, rng: JointFilter(1e-3, 1e-3, model=model, q0=q), model,
-...                 seed=0, seconds=0.05)
+...     def build(q, rng):
+...         return JointFilter(1e-3, 1e-3, model=model, q0=q)
+...     trial = run(build, model, seed=0, seconds=0.05)
 >>> trial.nees.shape, trial.error.shape
 ((50,), (50, 14))
 """

@@ -10,19 +10,23 @@ through the arm's equations, :math:`(M + m M_1)\,a = \tau + d - c - G - m\,b_1`
 the model misses besides it. Its prediction is the simulator's own semi-implicit Euler step of
 the model's forward dynamics under the commanded torque plus :math:`d`,
 
-.. math:: a = f(q, \dot q, \tau + d; m), \quad \dot q^+ = \dot q + \Delta t\, a, \quad
-          q^+ = q + \Delta t\, \dot q^+, \quad d^+ = d + w, \quad
-          w \sim N(0, \sigma_d^2 \Delta t\, I),
+.. math:: \begin{gathered}
+          a = f(q, \dot q, \tau + d; m), \quad \dot q^+ = \dot q + \Delta t\, a, \quad
+          q^+ = q + \Delta t\, \dot q^+, \\
+          d^+ = d + w, \quad w \sim N(0, \sigma_d^2 \Delta t\, I),
+          \end{gathered}
 
 and its covariance propagates with the Jacobian of that step at the estimate,
 
-.. math:: F = \begin{bmatrix}
+.. math:: \begin{gathered}
+          F = \begin{bmatrix}
           I + \Delta t^2 A_q & \Delta t I + \Delta t^2 A_{\dot q} & \Delta t^2 M^{-1} \\
           \Delta t A_q & I + \Delta t A_{\dot q} & \Delta t M^{-1} \\
-          0 & 0 & I \end{bmatrix}, \qquad
+          0 & 0 & I \end{bmatrix}, \\
           A_q = \frac{\partial a}{\partial q}, \;
           A_{\dot q} = \frac{\partial a}{\partial \dot q}, \;
           M^{-1} = \frac{\partial a}{\partial \tau},
+          \end{gathered}
 
 :math:`P^- = F P F^\top + Q` (with the mass state, :math:`F` has one more row and
 column: the mass is constant, and :math:`\partial a/\partial m = -(M + mM_1)^{-1}

@@ -692,7 +692,8 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
 
         \Delta q = (J^T J + \lambda I)^{-1} J^T e
                  + \epsilon (J^T J + \epsilon I)^{-1}\, k_p (q_p - q),
-        \qquad \lambda = \mu E + \lambda_0, \quad E = \tfrac12 e^T e .
+
+        \lambda = \mu E + \lambda_0, \quad E = \tfrac12 e^T e .
 
     *Damping.* :math:`\lambda` grows with the error (Sugihara 2011): gradient-like
     steps far from the target, Gauss-Newton steps (quadratic convergence) near it.
@@ -768,11 +769,11 @@ def ik(T_target, q0=None, *, frame: str = "grasp", rng=None, max_restarts: int =
     --------
     >>> from pandalab.robot import Q_READY
     >>> T = fk(Q_READY)
-    >>> T[:3, 3] += [0.1, 0.2, -0.1]                  # 10 cm forward, 20 cm left, 10 cm down
-    >>> q = ik(T, Q_READY)                            # a descent from the ready pose
+    >>> T[:3, 3] += [0.1, 0.2, -0.1]     # 10 cm forward, 20 cm left, 10 cm down
+    >>> q = ik(T, Q_READY)               # a descent from the ready pose
     >>> bool(np.linalg.norm(fk(q)[:3, 3] - T[:3, 3]) < 1e-5)
     True
-    >>> q = ik(T)                                     # the closed form: exact to rounding
+    >>> q = ik(T)                        # the closed form: exact to rounding
     >>> bool(np.abs(fk(q) - T).max() < 1e-12)
     True
     """

@@ -72,7 +72,8 @@ class RobotSoftware:
     >>> from pandalab.sim import JointReading
     >>> with PandaModel() as model:
     ...     software = RobotSoftware(control.PDGravity(model), dt=1e-3)
-    ...     software.follow(trajectory.time_parameterize([robot.Q_READY, robot.Q_READY]))
+    ...     standstill = trajectory.time_parameterize([robot.Q_READY, robot.Q_READY])
+    ...     software.follow(standstill)
     ...     tau = software.step(JointReading(robot.Q_READY, np.zeros(7)))
     ...     bool(np.allclose(tau, model.gravity(robot.Q_READY)))
     True

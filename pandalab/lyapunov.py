@@ -211,8 +211,9 @@ _SPD = "gains symmetric positive definite; M(q) symmetric positive definite and 
 def pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis:
     r"""PD with gravity compensation to a set point, and its energy-like Lyapunov function.
 
-    .. math:: \tau = G(q) - K_P \tilde q - K_D \dot q, \qquad
-              V = \tfrac12 \dot q^\top M(q) \dot q + \tfrac12 \tilde q^\top K_P \tilde q,
+    .. math:: \tau = G(q) - K_P \tilde q - K_D \dot q,
+
+    .. math:: V = \tfrac12 \dot q^\top M(q) \dot q + \tfrac12 \tilde q^\top K_P \tilde q,
               \qquad \dot V = -\dot q^\top K_D \dot q
 
     with :math:`\tilde q = q - q_d` and :math:`q_d` constant.
@@ -237,6 +238,8 @@ def pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis:
     LyapunovAnalysis
         ``holds()`` is True.
 
+    Examples
+    --------
     >>> pd_gravity_lyapunov(2).holds()
     True
     """
@@ -313,8 +316,9 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True,
     r"""Slotine and Li's adaptive tracking controller and its Lyapunov function.
 
     .. math:: s = \dot{\tilde q} + \Lambda \tilde q, \quad
-              \dot q_r = \dot q_d - \Lambda \tilde q, \quad
-              \tau = Y(q, \dot q, \dot q_r, \ddot q_r)\,\hat a - K_D s, \quad
+              \dot q_r = \dot q_d - \Lambda \tilde q,
+
+    .. math:: \tau = Y(q, \dot q, \dot q_r, \ddot q_r)\,\hat a - K_D s, \quad
               \dot{\hat a} = -\Gamma\, Y^\top s,
 
     .. math:: V = \tfrac12 s^\top M(q)\, s + \tfrac12 \tilde a^\top \Gamma^{-1} \tilde a,
@@ -356,6 +360,8 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True,
     LyapunovAnalysis
         ``holds()`` is True with ``update=True``.
 
+    Examples
+    --------
     >>> slotine_li_lyapunov(2).holds()
     True
     """
@@ -421,6 +427,8 @@ def projection_lemma() -> dict[str, sp.Expr]:
         expanded, in the symbols ``u`` (positive) and ``w`` (non-negative);
         sympy proves each ``is_nonpositive``.
 
+    Examples
+    --------
     >>> lemma = projection_lemma()
     >>> lemma["upper"], lemma["upper"].is_nonpositive
     (-u**2 - 2*u*w, True)
@@ -452,9 +460,12 @@ def proposal_candidate(arm: SymbolicArm | int = 2) -> tuple[sp.Expr, dict[str, s
         ``q_tilde``, ``dq_tilde``, ``ddq_tilde``, ``a_tilde`` (symbol columns) and the
         gains ``K_P`` (n x n, symmetric) and ``Gamma`` (diagonal).
 
+    Examples
+    --------
     >>> V, sym = proposal_candidate(1)
-    >>> sp.factor(V.subs({sym["q_tilde"][0]: 0, sym["a_tilde"][0]: 0, sym["a_tilde"][1]: 0,
-    ...                   sym["ddq_tilde"][0]: -sym["dq_tilde"][0]}))
+    >>> at = {sym["q_tilde"][0]: 0, sym["a_tilde"][0]: 0, sym["a_tilde"][1]: 0,
+    ...       sym["ddq_tilde"][0]: -sym["dq_tilde"][0]}
+    >>> sp.factor(V.subs(at))
     -qdottilde1**2*(I1 + m1*r1**2)/2
     """
     arm = _as_arm(arm)
@@ -505,6 +516,8 @@ def proposal_lyapunov(arm: SymbolicArm | int = 2, *, position_term: bool = False
     update : bool
         False leaves :math:`\dot{\hat a}` as free symbols ``ahatdot1..p``.
 
+    Examples
+    --------
     >>> proposal_lyapunov(2).holds(), proposal_lyapunov(2, position_term=True).holds()
     (False, True)
     """
@@ -544,11 +557,16 @@ def _proposal(arm: SymbolicArm, position_term: bool, update: bool) -> LyapunovAn
 class ClosedLoopRun(NamedTuple):
     """A simulated closed loop sampled at ``t``: time series with time on axis 0."""
 
-    t: np.ndarray       # (N,) [s]
-    q: np.ndarray       # (N, n) [rad]
-    dq: np.ndarray      # (N, n) [rad/s]
-    a_hat: np.ndarray   # (N, p) parameter estimates
-    V: np.ndarray       # (N,) the Lyapunov candidate along the run
+    #: Sample times, shape (N,) [s].
+    t: np.ndarray
+    #: Joint angles, shape (N, n) [rad].
+    q: np.ndarray
+    #: Joint velocities, shape (N, n) [rad/s].
+    dq: np.ndarray
+    #: Parameter estimates, shape (N, p).
+    a_hat: np.ndarray
+    #: The Lyapunov candidate along the run, shape (N,) [J].
+    V: np.ndarray
 
 
 class ClosedLoopODE(NamedTuple):
@@ -558,12 +576,19 @@ class ClosedLoopODE(NamedTuple):
     adaptation). Built by :func:`closed_loop_ode`.
     """
 
+    #: Number of joints.
     n: int
+    #: Number of adapted parameters (0 without adaptation).
     p: int
-    a: np.ndarray                 # true base parameters (p,)
-    reference: Callable           # t -> (q_d, dq_d, ddq_d), each (n,)
+    #: The true base parameters, shape (p,).
+    a: np.ndarray
+    #: The reference, ``t -> (q_d, dq_d, ddq_d)``, each of shape (n,).
+    reference: Callable
+    #: The arm's numeric :math:`M`, :math:`C`, :math:`G`.
     dynamics: NumericDynamics
-    fns: Mapping[str, Callable]   # lambdified f = (M_ddq, a_hat_dot), V, V_dot, tau
+    #: Lambdified ``"f"`` (:math:`M\ddot q` and :math:`\dot{\hat a}`), ``"V"``,
+    #: ``"V_dot"`` and ``"tau"`` of :math:`(q, \dot q, \hat a, q_d, \dot q_d, \ddot q_d)`.
+    fns: Mapping[str, Callable]
 
     def split(self, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``q`` (n,), ``dq`` (n,), ``a_hat`` (p,) from a state (2n + p,)."""

@@ -486,7 +486,8 @@ def _as_path(path: Sequence) -> np.ndarray:
 def path_length(path: Sequence) -> float:
     r"""Joint-space length :math:`\sum_k \|q_{k+1} - q_k\|_2` of a path [rad].
 
-    >>> path_length([np.zeros(7), np.r_[3.0, 4.0, np.zeros(5)], np.r_[3.0, 4.0, 1.0, np.zeros(4)]])
+    >>> a, b = np.zeros(7), np.r_[3.0, 4.0, np.zeros(5)]   # 5 rad apart
+    >>> path_length([a, b, b + np.r_[0.0, 0.0, 1.0, np.zeros(4)]])
     6.0
     """
     Q = _as_path(path)

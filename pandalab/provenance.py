@@ -7,7 +7,8 @@ of the execution, the seeds in the code the kernel executed and how long the
 notebook took. Nothing in the block is typed: it is all measured by the kernel.
 
 >>> run = start()
->>> block = run.report(sources=["sim = PandaSim(seed=3)", "rng = np.random.default_rng(1)"])
+>>> cells = ["sim = PandaSim(seed=3)", "rng = np.random.default_rng(1)"]
+>>> block = run.report(sources=cells)
 >>> block.seeds
 ('1', '3')
 >>> block.seconds >= 0.0

@@ -126,17 +126,20 @@ class Skills:
     --------
     A grasp on nothing ends with its reason:
 
+    >>> from pandalab.collision import CollisionChecker
     >>> from pandalab.dynamics import PandaModel
-    >>> with PandaSim() as sim, PandaModel() as model, collision.CollisionChecker() as checker:
-    ...     joint_filter = JointFilter(sim.dt, 1e-3, q0=loop.first_reading(sim).q, model=model)
-    ...     skills = Skills(sim, control.AdaptiveController(model, sim.dt), joint_filter,
-    ...                     checker, np.random.default_rng(0), record=lambda: [sim.fingers],
-    ...                     speed=0.5, planning_attempts=3, ik_attempts=10, max_error=0.25,
-    ...                     grip_check_period=0.1)
+    >>> with PandaSim() as sim, PandaModel() as model, CollisionChecker() as checker:
+    ...     q0 = loop.first_reading(sim).q
+    ...     joint_filter = JointFilter(sim.dt, 1e-3, q0=q0, model=model)
+    ...     controller = control.AdaptiveController(model, sim.dt)
+    ...     skills = Skills(sim, controller, joint_filter, checker,
+    ...                     np.random.default_rng(0), record=lambda: [sim.fingers],
+    ...                     speed=0.5, planning_attempts=3, ik_attempts=10,
+    ...                     max_error=0.25, grip_check_period=0.1)
     ...     skills.grasp(0.04)    # doctest: +ELLIPSIS
     Traceback (most recent call last):
         ...
-    pandalab.errors.TaskAbortedError: grasp failed: the fingers closed to ... than the 40 mm object
+    pandalab.errors.TaskAbortedError: grasp failed: the fingers closed to ... mm object
     """
 
     def __init__(self, sim: PandaSim, controller: control.AdaptiveController,

@@ -609,9 +609,13 @@ def _substitutions(arm: SymbolicArm, values: Mapping[str | sp.Symbol, float]) ->
 class NumericDynamics(NamedTuple):
     """Numpy functions of a :class:`SymbolicArm` with numbers for its parameters."""
 
+    #: Number of links.
     n: int
+    #: Lambdified :math:`M(q)`, of the n angles (use :meth:`M`).
     M_fn: Callable
+    #: Lambdified :math:`C(q, \dot q)`, of the n angles and the n velocities (use :meth:`C`).
     C_fn: Callable
+    #: Lambdified :math:`G(q)`, of the n angles (use :meth:`G`).
     G_fn: Callable
 
     def M(self, q) -> np.ndarray:

@@ -366,7 +366,8 @@ def time_parameterize(path, *, scale: float = 1.0,
     peak velocity is 1.875 * 0.5 rad / T = 0.5 * 2.175 rad/s, so T = 0.862 s (+1 %).
 
     >>> from pandalab.robot import Q_READY
-    >>> traj = time_parameterize([Q_READY, Q_READY + [0.5, 0, 0, 0, 0, 0, 0]], scale=0.5)
+    >>> goal = Q_READY + [0.5, 0, 0, 0, 0, 0, 0]
+    >>> traj = time_parameterize([Q_READY, goal], scale=0.5)
     >>> print(f"{traj.duration:.3f} s")
     0.871 s
     """

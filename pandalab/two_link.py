@@ -127,7 +127,8 @@ class TwoLinkBullet(OwnsClient):
     >>> from pandalab.symbolic import lambdify_dynamics, planar_arm
     >>> with TwoLinkBullet() as arm:
     ...     M = arm.mass_matrix([0.3, -0.5])
-    >>> bool(np.allclose(M, lambdify_dynamics(planar_arm(2), TWO_LINK_PARAMS).M([0.3, -0.5])))
+    >>> symbolic = lambdify_dynamics(planar_arm(2), TWO_LINK_PARAMS)
+    >>> bool(np.allclose(M, symbolic.M([0.3, -0.5])))
     True
     """
 

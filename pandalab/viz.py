@@ -622,7 +622,10 @@ def table(rows, columns: Sequence[str], *, formats: Sequence[str] | None = None)
     -------
     IPython.display.Markdown
 
-    >>> print(table([("a", 1.23456), ("b", 2.0)], ["name", "value"], formats=["", ".2f"]).data)
+    Examples
+    --------
+    >>> rows = [("a", 1.23456), ("b", 2.0)]
+    >>> print(table(rows, ["name", "value"], formats=["", ".2f"]).data)
     | name | value |
     |---|---|
     | a | 1.23 |
@@ -1055,6 +1058,8 @@ def plot_consistency(t, series, band, *, ax: Axes | None = None, ylabel: str = "
     -------
     matplotlib.axes.Axes
 
+    Examples
+    --------
     >>> import matplotlib
     >>> matplotlib.use("Agg")
     >>> ax = plot_consistency([0.05, 0.15], {"filter": [13.0, 15.0]}, (10.6, 17.9))
@@ -1131,6 +1136,8 @@ def plot_coverage(n, fractions, band, *, ax: Axes | None = None, level: float = 
         The binomial band's ends (e.g. ``scipy.stats.binom.ppf([0.025, 0.975], runs,
         level) / runs``).
 
+    Examples
+    --------
     >>> import matplotlib
     >>> matplotlib.use("Agg")
     >>> ax = plot_coverage([1, 2], {"EKF": [0.9, 0.95]}, (0.88, 1.0))

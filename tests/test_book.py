@@ -7,6 +7,8 @@ are fatal, math is served locally, and citations and API pages resolve.
 
 from __future__ import annotations
 
+import ast
+import doctest
 import importlib.util
 import json
 import re
@@ -165,6 +167,49 @@ def test_api_attributes_name_one_attribute_each():
     assert not shared, f"one attribute per entry: {shared}"
 
 
+DOCTEST_LINE_LIMIT = 84   # characters: a longer line is cut at the API page's column
+
+
+def _library_docstrings() -> list[tuple[str, str]]:
+    """(where, docstring) of every module, class and function of the library."""
+    found = []
+    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef)):
+                doc = ast.get_docstring(node)
+                if doc:
+                    found.append((f"{path.name}:{getattr(node, 'name', 'module')}", doc))
+    return found
+
+
+def test_api_examples_fit_the_column():
+    # An API page shows a docstring's examples in a box as wide as its text column;
+    # at 1280 px an 87-character line overflows it, and the reader has to scroll.
+    parser, long = doctest.DocTestParser(), []
+    for where, doc in _library_docstrings():
+        for example in parser.get_examples(doc):
+            lines = [(">>> " if i == 0 else "... ") + line
+                     for i, line in enumerate(example.source.splitlines())]
+            lines += (example.want + (example.exc_msg or "")).splitlines()
+            long += [f"{where}: {line}" for line in lines if len(line) > DOCTEST_LINE_LIMIT]
+    assert not long, f"longer than {DOCTEST_LINE_LIMIT} characters:\n" + "\n".join(long)
+
+
+SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}$", re.M)
+
+
+def test_api_examples_have_their_own_section():
+    # Napoleon reads everything up to the next heading as part of a section: a doctest
+    # right after Returns or Parameters became entries of that list on the API page.
+    misplaced = []
+    for where, doc in _library_docstrings():
+        for section, body in zip(SECTION.findall(doc), SECTION.split(doc)[2::2],
+                                 strict=True):
+            if section not in ("Examples", "Notes") and re.search(r"^>>> ", body, re.M):
+                misplaced.append(f"{where}: a doctest in {section}")
+    assert not misplaced, "give them an Examples heading:\n" + "\n".join(misplaced)
+
+
 def _markdown_text() -> str:
     parts = []
     for p in _sources():
@@ -231,6 +276,16 @@ def test_api_reference_has_one_page_per_module_of_the_library():
         assert f"appendix/api/{stem}" in entries, f"_toc.yml does not list {module}'s page"
 
 
+def test_an_api_page_is_led_by_its_module_docstring():
+    # A sentence of the page's own above the docstring's summary said the same thing
+    # twice, and the two drifted apart (control's still named the loop it had lost).
+    for path in sorted((BOOK / "appendix" / "api").glob("*.md")):
+        title, rest = path.read_text().split("\n", 1)
+        assert title.startswith("# `pandalab."), f"{path.name}: title {title!r}"
+        assert rest.lstrip().startswith("```{eval-rst}"), (
+            f"{path.name}: text before the automodule; the module's docstring leads")
+
+
 def test_launch_buttons_binder_colab_and_download():
     config = _config()
     launch = config["launch_buttons"]
@@ -286,6 +341,13 @@ def test_an_inline_formula_keeps_the_characters_that_touch_it():
     assert [type(c) for c in title] == [nodes.Text, nodes.math, nodes.Text]
     nowrap.glue_all(document)                                   # a second pass: no change
     assert len([c for c in paragraph if isinstance(c, nodes.inline)]) == 2
+    # A docstring's line break before or after a formula is a space: nothing to glue.
+    broken = nodes.paragraph("", "", nodes.Text("curvature in\n"), nodes.math("", "m"),
+                             nodes.Text("\nand"))
+    document += broken
+    nowrap.glue_all(document)
+    assert broken.astext() == "curvature in\nm\nand"
+    assert not any(isinstance(c, nodes.inline) for c in broken)
 
 
 def test_launch_buttons_are_left_out_while_the_repository_is_the_placeholder():

@@ -18,8 +18,8 @@ from typing import Any
 from docutils import nodes
 
 HTML_CLASS = "pandalab-nowrap"
-_LEADING = re.compile(r"^\S+")
-_TRAILING = re.compile(r"\S+$")
+_LEADING = re.compile(r"\A\S+")
+_TRAILING = re.compile(r"\S+\Z")   # not $, which also matches before a final newline
 
 
 def _touching(node: nodes.Node | None, pattern: re.Pattern) -> str:

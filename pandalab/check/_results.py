@@ -134,6 +134,8 @@ def choice(answer, correct: str, options: Mapping[str, str], name: str) -> Check
     name : str
         What is being chosen, for the messages.
 
+    Examples
+    --------
     >>> opts = {"a": "the inverse must stand right of M", "b": "M times Q-dd, solved"}
     >>> print(choice("B", "b", opts, "the formula"))
     Correct: M times Q-dd, solved

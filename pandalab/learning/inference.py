@@ -30,7 +30,8 @@ Examples
 >>> from pandalab.learning.networks import DTYPE, MassNet
 >>> net = MassNet()
 >>> M, dM = mass_and_jacobian(MassWeights.of(net), robot.Q_READY)
->>> M_torch = net(torch.as_tensor(robot.Q_READY, dtype=DTYPE)[None])[0].detach().numpy()
+>>> q = torch.as_tensor(robot.Q_READY, dtype=DTYPE)[None]
+>>> M_torch = net(q)[0].detach().numpy()
 >>> M.shape, dM.shape, bool(np.allclose(M, M_torch, rtol=1e-12, atol=0))
 ((7, 7), (7, 7, 7), True)
 """

@@ -14,10 +14,12 @@ every link :math:`l \ge i`),
 
 .. math::
 
-    G_i(q) = -\sum_{l \ge i} g^\top \left( z_i \times
-             \left( m_l p_l + R_l\, m_l c_l - m_l o_i \right) \right)
-           = \sum_{l \ge i} w_i^\top \left( (p_l - o_i)\, m_l + R_l\, (m_l c_l) \right),
+    \begin{aligned}
+    G_i(q) &= -\sum_{l \ge i} g^\top \left( z_i \times
+              \left( m_l p_l + R_l\, m_l c_l - m_l o_i \right) \right) \\
+           &= \sum_{l \ge i} w_i^\top \left( (p_l - o_i)\, m_l + R_l\, (m_l c_l) \right),
     \qquad w_i = z_i \times g,
+    \end{aligned}
 
 which is linear in :math:`\theta_l = [m_l,\ m_l c_l] \in \mathbb{R}^4`:
 :math:`G(q) = Y_g(q)\, \theta` with :math:`\theta \in \mathbb{R}^{28}` (seven links).

@@ -256,8 +256,9 @@ class GravityNet(nn.Module):
     r"""Learned gravity torque :math:`\hat G(q)`.
 
     .. math:: \hat G = s\, \frac{\partial \hat V}{\partial q}
-              \;(\texttt{"kinematic"}, \texttt{"potential"}), \qquad
-              \hat G = o + s \odot \mathrm{MLP}([\sin q, \cos q]) \;(\texttt{"direct"})
+              \;(\texttt{"kinematic"}, \texttt{"potential"}),
+
+    .. math:: \hat G = o + s \odot \mathrm{MLP}([\sin q, \cos q]) \;(\texttt{"direct"})
 
     with :math:`\hat V` the potential of a learned kinematic chain
     (``"kinematic"``, see the module docstring) or an MLP of :math:`[\sin q,
@@ -468,9 +469,11 @@ class _KinematicChain(nn.Module):
 class MassNet(nn.Module):
     r"""Learned joint-space inertia :math:`\hat M(q)`, symmetric positive definite.
 
-    .. math:: \hat M = D F F^\top D + \epsilon I \;(\texttt{"kinematic"}), \qquad
-              \hat M = D L^\top L D + \epsilon I \;(\texttt{"chain"}), \qquad
+    .. math:: \begin{gathered}
+              \hat M = D F F^\top D + \epsilon I \;(\texttt{"kinematic"}), \qquad
+              \hat M = D L^\top L D + \epsilon I \;(\texttt{"chain"}), \\
               \hat M = D L L^\top D + \epsilon I \;(\texttt{"dense"}),
+              \end{gathered}
 
     with :math:`L_{jj} = \mathrm{softplus}(\cdot) + 10^{-3}` and :math:`F` the
     kinematic-chain factor (see the module docstring).
