@@ -95,6 +95,9 @@ sphinx:
     pandalab_benchmark_results: ../benchmarks/results
     autodoc_member_order: bysource
     autodoc_typehints: description
+    # Types beside the parameters a docstring documents: with "all", a dataclass's
+    # fields came twice, as bare constructor parameters above their Attributes.
+    autodoc_typehints_description_target: documented_params
     napoleon_google_docstring: false
     napoleon_numpy_docstring: true
     # "Attributes" sections as fields of their class, not as entries of their own:

@@ -52,13 +52,19 @@ class Provenance:
 
     Attributes
     ----------
-    version : pandalab's ``__version__``.
-    commit : short hash, with ``" + local changes"`` if the tree was dirty, or
+    version : str
+        pandalab's ``__version__``.
+    commit : str
+        Short hash, with ``" + local changes"`` if the tree was dirty, or
         :data:`NOT_A_CHECKOUT`.
-    executed : start of the execution, UTC, ISO 8601 to the second.
-    seeds : the seeds found in the executed code (see :func:`seeds_in`).
-    seconds : wall time from :func:`start` to :meth:`Run.report` [s].
-    cpu_seconds : the kernel's CPU time over the same span [s].
+    executed : str
+        Start of the execution, UTC, ISO 8601 to the second.
+    seeds : tuple of str
+        The seeds found in the executed code (see :func:`seeds_in`).
+    seconds : float
+        Wall time from :func:`start` to :meth:`Run.report` [s].
+    cpu_seconds : float
+        The kernel's CPU time over the same span [s].
     """
 
     version: str

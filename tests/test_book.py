@@ -276,6 +276,19 @@ def test_api_reference_has_one_page_per_module_of_the_library():
         assert f"appendix/api/{stem}" in entries, f"_toc.yml does not list {module}'s page"
 
 
+def test_api_entries_put_their_description_under_the_type():
+    # "version : pandalab's __version__." renders the sentence as the entry's type.
+    entry = re.compile(r"^(\w+) : (.*)$")
+    wrong = []
+    for where, doc in _library_docstrings():
+        for section, body in zip(SECTION.findall(doc), SECTION.split(doc)[2::2],
+                                 strict=True):
+            if section in ("Parameters", "Attributes", "Returns", "Other Parameters"):
+                wrong += [f"{where}: {line}" for line in body.splitlines()
+                          if (m := entry.match(line)) and re.search(r"\.$|:\w+:`", m[2])]
+    assert not wrong, "a description in the type's place:\n" + "\n".join(wrong)
+
+
 def test_an_api_page_is_led_by_its_module_docstring():
     # A sentence of the page's own above the docstring's summary said the same thing
     # twice, and the two drifted apart (control's still named the loop it had lost).
