@@ -67,7 +67,7 @@ _NO_LIMIT = [math.inf] * robot.N_JOINTS
 assert all(lo >= -math.pi and hi < lo + _TWO_PI for lo, hi in zip(_LO, _HI, strict=True))
 
 BRANCHES = 8
-"""Closed-form solutions for one q7: ``4 elbow + 2 plane + shoulder``."""
+"""Closed-form solutions for one q7, ``4 elbow + 2 plane + shoulder``."""
 
 Q7_SAMPLES = 16
 r"""Values of :math:`q_7` that :func:`nearest` tries first, evenly over joint 7's range

@@ -47,7 +47,7 @@ DEFAULT_TOLERANCE = 0.001
 """Clearance an edge certified by :meth:`CollisionChecker.edge_is_free` may lose between
 two of its checks [m]: every configuration of the edge keeps ``margin - tolerance``."""
 WORLD_EXTENT = 100.0
-"""Largest coordinate of a box centre and largest box edge accepted [m]: Bullet's
+"""Largest coordinate of a box centre and largest box edge accepted [m]. Bullet's
 collision queries work in single precision and answer wrongly far beyond it."""
 
 ARM_LINKS = tuple(range(robot.N_JOINTS))
@@ -65,7 +65,7 @@ def _moving_joints(link: int) -> int:
 
 SELF_PAIRS = tuple((a, b) for a, b in itertools.combinations(ROBOT_LINKS, 2)
                    if abs(_moving_joints(a) - _moving_joints(b)) >= 2)
-r"""Link pairs checked for self-collision: those with at least two arm joints between them.
+r"""Link pairs checked for self-collision, those with at least two arm joints between them.
 
 The excluded pairs are the ones no motion of the arm can bring into or out of
 contact, measured over 300 random configurations with a 0.01 m margin:

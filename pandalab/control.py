@@ -106,7 +106,7 @@ def as_gain(K, name: str, n: int = N) -> np.ndarray:
 
 
 GAIN_BOUND = 1e6
-"""Largest magnitude of a gain's entry accepted by :func:`as_gain`: a thousand times
+"""Largest magnitude of a gain's entry accepted by :func:`as_gain`. A thousand times
 the stiffest joint servo (600 N m/rad), small enough that a gain times any accepted
 state (:data:`pandalab._checks.RATE_BOUND`) stays finite."""
 
@@ -633,8 +633,8 @@ def _parameter_columns(parameters) -> np.ndarray:
 
 
 DERIVATIVE_STEP = 1e-5
-"""Step [rad] of :meth:`CachedModel.forward_dynamics_derivatives`' central differences:
-their truncation error (step squared) and rounding error (1e-16 over the step) are
+"""Step [rad] of :meth:`CachedModel.forward_dynamics_derivatives`' central differences.
+Their truncation error (step squared) and rounding error (1e-16 over the step) are
 both near 1e-10 of the terms."""
 
 

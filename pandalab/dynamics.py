@@ -45,7 +45,7 @@ from pandalab.errors import SimulationClosedError
 N = robot.N_JOINTS
 
 Q_TOLERANCE = 0.05
-"""How far outside the joint limits a queried ``q`` may be [rad]: measured and
+"""How far outside the joint limits a queried ``q`` may be [rad]. Measured and
 estimated states overshoot the limits by noise and by Bullet's soft limit
 constraints; the model's geometry stays valid there."""
 

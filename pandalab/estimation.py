@@ -53,7 +53,7 @@ from pandalab.landmark import (  # noqa: F401  (their older address)
 N = robot.N_JOINTS
 
 SMALLEST_STD = MIN_STD
-"""Smallest standard deviation the filters accept (1e-12): its square, 1e-24, is a
+"""Smallest standard deviation the filters accept (1e-12). Its square, 1e-24, is a
 normal float far from underflow (1e-300 squares to exactly 0, a singular innovation
 covariance), and no real sensor is anywhere near as precise."""
 

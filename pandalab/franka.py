@@ -62,10 +62,10 @@ from pandalab.trajectory import JointTrajectory, time_parameterize
 N = robot.N_JOINTS
 
 CONTROL_PERIOD = 1e-3
-"""The robot's control period [s]: one state and one command per millisecond."""
+"""The robot's control period [s]. One state and one command per millisecond."""
 
 MAX_TORQUE_RATE = 1000.0 - 1e-3
-"""Largest change of the command [N m/s] per joint: libfranka's ``kMaxTorqueRate``
+"""Largest change of the command [N m/s] per joint, libfranka's ``kMaxTorqueRate``
 (1000 N m/s) less its ``kLimitEps``, one epsilon inside the robot's check."""
 
 EXTRA = "pip install 'pandalab[franka]'"
@@ -152,8 +152,8 @@ class FrankaConfig:
     """
 
     realtime: bool = False
-    """True: ``RealtimeConfig.kEnforce`` (a real-time kernel, required on a real arm
-    for a reliable loop); False: ``kIgnore`` (a desktop, a protocol simulator)."""
+    """``RealtimeConfig.kEnforce`` if True (a real-time kernel, required on a real arm
+    for a reliable loop), ``kIgnore`` if False (a desktop, a protocol simulator)."""
     max_torque_rate: float = MAX_TORQUE_RATE          # [N m/s], at most 1000
     lower_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)   # [N m]
     upper_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)   # [N m]

@@ -75,7 +75,7 @@ from pandalab.estimation import (
 N = robot.N_JOINTS
 
 GATE_FALSE_ALARM = 1e-6
-"""Probability that the default gate refuses a good reading: about one in a
+"""Probability that the default gate refuses a good reading. About one in a
 thousand seconds of readings at 1 kHz."""
 
 
@@ -101,7 +101,7 @@ as a constant correction."""
 
 UNKNOWN_PAYLOAD = {"payload_mean": robot.RATED_PAYLOAD_KG / 2,
                    "payload_std": robot.RATED_PAYLOAD_KG / 12**0.5}
-"""Keyword arguments of :class:`JointEKF`'s prior on a payload of unknown mass: the
+"""Keyword arguments of :class:`JointEKF`'s prior on a payload of unknown mass. The
 mean and standard deviation of a mass uniform on [0, the rated payload]. (A prior
 centred on the bound 0 puts half its probability below it; to first order in the
 mass, ``second_order=False``, the filter then lags the true mass with a covariance
@@ -214,7 +214,7 @@ class JointEKF:
     """
 
     carry_payload = False
-    """The payload's torque is in the disturbance state: :meth:`predict` takes no mass."""
+    """The payload's torque is in the disturbance state. :meth:`predict` takes no mass."""
 
     def __init__(self, dt: float, sigma_q: float, *, model, sigma_acc: float = 1e-4,
                  sigma_disturbance: float = 1.0, disturbance_std=1.0, disturbance: bool = True,

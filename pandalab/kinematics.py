@@ -477,7 +477,7 @@ def quat_xyzw_to_matrix(quat) -> np.ndarray:
 # --------------------------------------------------------------------------- #
 
 Q_MIDDLE = (_LIMITS.q_min + _LIMITS.q_max) / 2
-"""Middle of the joint ranges [rad]: the default posture and first guess of :func:`ik`."""
+"""Middle of the joint ranges [rad], the default posture and first guess of :func:`ik`."""
 Q_MIDDLE.setflags(write=False)
 
 _POSE_TOL = 1e-6          # accepted deviation of T_target from a rigid transform

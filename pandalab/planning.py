@@ -70,7 +70,7 @@ from pandalab.errors import PlanningError
 DEFAULT_RESOLUTION = 0.005
 """Largest joint-space distance between two checks along an edge [rad] (L2 norm)."""
 MAX_EDGE_CHECKS = 100_000
-"""Most checks one edge may take: the diagonal of the joint ranges (about 10 rad) at
+"""Most checks one edge may take. The diagonal of the joint ranges (about 10 rad) at
 0.0001 rad. An edge that needs more is refused (ValueError) before any check: its
 ends or its resolution are not what the caller meant."""
 
@@ -80,9 +80,9 @@ ends or its resolution are not what the caller meant."""
 # --------------------------------------------------------------------------- #
 
 IsFree = Callable[[np.ndarray], bool]
-"""A configuration validity test: ``is_free(q) -> bool`` for ``q`` of shape (7,)."""
+"""A configuration validity test, ``is_free(q) -> bool`` for ``q`` of shape (7,)."""
 EdgeFree = Callable[[np.ndarray, np.ndarray], bool]
-"""An edge validity test: ``edge_free(q_a, q_b) -> bool``, whether the straight segment
+"""An edge validity test, ``edge_free(q_a, q_b) -> bool``, true if the straight segment
 between two configurations of shape (7,) is free, both ends included, e.g.
 :meth:`CollisionChecker.edge_is_free`."""
 

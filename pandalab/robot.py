@@ -44,7 +44,7 @@ N_JOINTS = 7
 JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, N_JOINTS + 1))
 FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 FINGER_OPENING_MAX = 0.04
-"""Travel of each finger [m]: the hand opens to 0.08 m."""
+"""Travel of each finger [m]. The hand opens to 0.08 m."""
 
 RATED_PAYLOAD_KG = 3.0
 """The Panda's rated payload [kg]."""
@@ -53,7 +53,7 @@ GRAVITY = np.array([0.0, 0.0, -9.81])
 """Gravity in the world frame [m/s^2]."""
 
 Q_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-"""Franka's "ready" pose: elbow up, hand pointing down in front of the base [rad]."""
+"""Franka's "ready" pose [rad], elbow up, the hand pointing down in front of the base."""
 
 GRASP_OFFSET = 0.105
 """Distance from the hand frame to the grasp point along the hand's z [m] (the

@@ -56,18 +56,18 @@ TABLE_SIZE = (1.3, 1.6, 0.05)
 TABLE_CENTRE = (0.35, 0.0, -0.025)
 
 MAX_IMAGE_SIDE = 4096
-"""Largest camera width or height [px]: TinyRenderer allocates the whole frame, and a
+"""Largest camera width or height [px]. TinyRenderer allocates the whole frame, and a
 10^5 x 10^5 image makes PyBullet abort (out of memory) instead of raising."""
 MAX_SOLVER_ITERATIONS = 10_000
 """Most constraint-solver iterations per step (the default is 50; 10^4 already makes
 one step take about a second)."""
 MAX_OBSTACLE_EDGE = 10.0
-"""Longest edge of an obstacle [m]: ten times the robot's reach."""
+"""Longest edge of an obstacle [m]. Ten times the robot's reach."""
 
 GRASP_FORCE = 70.0
 """Default squeezing force of the hand [N], the Franka Hand's continuous force."""
 FINGER_SPEED = 0.1
-"""Closing and opening speed of each finger [m/s] (Franka Hand: 0.05 to 0.1)."""
+"""Closing and opening speed of each finger [m/s] (the Franka Hand's range is 0.05 to 0.1)."""
 
 
 @dataclass(frozen=True)
@@ -410,12 +410,12 @@ class PandaSim(OwnsClient):
 
     @property
     def q(self) -> np.ndarray:
-        """True joint angles [rad], shape (7,): for checking, not for control."""
+        """True joint angles [rad], shape (7,). For checking, not for control."""
         return self._read_state()[0].copy()
 
     @property
     def dq(self) -> np.ndarray:
-        """True joint velocities [rad/s], shape (7,): for checking, not for control."""
+        """True joint velocities [rad/s], shape (7,). For checking, not for control."""
         return self._read_state()[1].copy()
 
     @property

@@ -44,7 +44,7 @@ WEIGH_SETTLE = 0.2
 WEIGH_DURATION = 1.0
 """How long :meth:`Skills.weigh` averages the torque sensors [s]."""
 WEIGH_CORRECTIONS = 2
-"""Times :meth:`Skills.weigh` shifts its reference onto the asked configuration: under
+"""Times :meth:`Skills.weigh` shifts its reference onto the asked configuration. Under
 stiction one shift leaves about a third of the offset (for a 0.1-1 kg box, 1-3 mrad
 before and under 1 mrad after two; a few mrad can stay on a wrist joint under a
 heavy one)."""
@@ -57,8 +57,8 @@ a larger offset is not a tracking error, and the shift is not collision-checked.
 WEIGH_SPEED = 0.05
 """Fraction of the velocity and acceleration limits of the shift."""
 GUARD_CLEARANCE = 0.005
-"""Clearance in the map [m] at which a guarded motion (:meth:`Skills.move`) is stopped:
-half the planner's margin. The other half covers what the map does not see: the
+"""Clearance in the map [m] at which a guarded motion (:meth:`Skills.move`) is stopped.
+Half the planner's margin. The other half covers what the map does not see: the
 held box's pose in the hand (from the camera's estimate, 1-3 mm off), the
 estimate's own error, and the way the arm goes on while it stops."""
 GUARD_HORIZON = 0.2

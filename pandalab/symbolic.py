@@ -368,12 +368,12 @@ class SymbolicArm:
 
     @property
     def parameters(self) -> tuple[sp.Symbol, ...]:
-        """Every parameter symbol: masses, lengths, COM distances, inertias, then g."""
+        """Every parameter symbol (masses, lengths, COM distances, inertias, then g)."""
         return (*self.m, *self.l, *self.r, *self.I, self.g)
 
     @property
     def inertial_parameters(self) -> tuple[sp.Symbol, ...]:
-        """The unknowns :func:`regressor` groups into base parameters: all but g."""
+        """The unknowns :func:`regressor` groups into base parameters (all but g)."""
         return (*self.m, *self.l, *self.r, *self.I)
 
 

@@ -57,13 +57,13 @@ OBJECT_REGION_X = (0.40, 0.60)
 OBJECT_REGION_Y = (-0.30, -0.10)
 """Where the object may stand, y [m]."""
 OBJECT_SIZE = (0.04, 0.04, 0.08)
-"""Edge lengths of the object [m]: known to the robot (its mass is not)."""
+"""Edge lengths of the object [m], known to the robot (its mass is not)."""
 OBJECT_COLOUR = (0.85, 0.1, 0.1, 1.0)
 """RGBA of the object, which the detector looks for."""
 GOAL_XY = np.array([0.50, 0.30])
 """Where the object is to be put down [m]."""
 WALL_CENTRE = (0.50, 0.10, 0.125)
-"""Centre of the wall between the region and the goal [m]: midway, so that the
+"""Centre of the wall between the region and the goal [m]. Midway, so that the
 forearm reaching down to the region's edge keeps clear of it."""
 WALL_SIZE = (0.30, 0.04, 0.25)
 """Edge lengths of the wall [m]."""
@@ -74,26 +74,26 @@ SEARCH_ROUNDS = 2
 """Times the search views are visited before the object is declared not found (a
 second round sees past a brief occlusion or lost frames)."""
 LOOK_AROUND = ((0.0, 0.0), (0.06, 0.0), (-0.06, 0.0), (0.0, 0.05), (0.0, -0.05))
-"""Offsets of joints 1 and 2 [rad] around a view that saw the object: detections
+"""Offsets of joints 1 and 2 [rad] around a view that saw the object. Detections
 from several poses average the pose-dependent bias, not only the pixel noise."""
 TOP_FACE_BAND = 0.02
 """Depth band of the pixels taken as the object's top face [m] (4 sigma of the
 default depth noise; the box's sides span its 8 cm height)."""
 GRASP_DEPTH = OBJECT_SIZE[2] / 2
-"""How far below the object's top the grasp point goes [m]: to its centre, where
+"""How far below the object's top the grasp point goes [m]. To its centre, where
 the controller's payload model (a point mass at the grasp point) puts its mass."""
 CLEARANCE = 0.10
 """Height of the pre-grasp and pre-place poses above the grasp and place poses [m]."""
 OUTLIER_GATE = 400.0
-"""Squared Mahalanobis distance above which the joint filter refuses a reading: 20
-sigma. The chi-square quantile (30 for a false alarm in 1e4) also refuses the good
+"""Squared Mahalanobis distance above which the joint filter refuses a reading (20
+sigma). The chi-square quantile (30 for a false alarm in 1e4) also refuses the good
 readings of a filter whose model is briefly off, as when a heavy object leaves
 the table before its mass is estimated; a 0.05 rad spike is at 50 sigma."""
 MAX_TRACKING_ERROR = 0.25
-"""Estimated tracking error [rad] at which a motion is given up (normal: < 0.01;
+"""Estimated tracking error [rad] at which a motion is given up (normally < 0.01;
 lifting 3 kg before its mass is estimated sags the wrist by 0.1)."""
 GRIP_CHECK_PERIOD = 0.1
-"""How often the finger opening is checked while the object is held [s]: a box
+"""How often the finger opening is checked while the object is held [s]. A box
 that slides out is noticed within this (plus the fingers' 40 ms to close past
 the tolerance), in the phase it happened, not at the end of the transfer."""
 IK_ATTEMPTS = 10
@@ -104,7 +104,7 @@ PHASES = ("search", "plan", "approach", "grasp", "lift", "transfer", "place", "r
 
 
 TORQUE_NOISE_STD = 0.05
-"""Default noise of the joint torque sensors [N m] (an assumption: Franka does not
+"""Default noise of the joint torque sensors [N m], an assumption (Franka does not
 state one)."""
 
 RATED_PAYLOAD_MARGIN = 0.01
@@ -762,7 +762,7 @@ def _arm_model(name: str, joint_filter: str):
 
 
 GUARDED_PHASES = ("search", "approach", "transfer")
-"""The phases whose motions (not their holds) run under the clearance guard: the paths
+"""The phases whose motions (not their holds) run under the clearance guard. The paths
 planned in the map and the small moves around a search view. The other phases go to
 or from contact (down to the box and up with it, down to the table, away from it)."""
 

@@ -67,8 +67,8 @@ _DURATION_MARGIN = 1.01   # headroom for peaks between the samples
 _CARTESIAN_STEP = 0.005   # default spacing of cartesian_segment's points [m] ...
 _CARTESIAN_ANGLE_STEP = 0.05   # ... and [rad]
 MAX_CARTESIAN_POINTS = 2000
-"""Most points of :func:`cartesian_segment`: 10 m at the default 5 mm spacing, five times
-the Panda's reach. A goal that needs more is not one the arm can reach (ValueError)."""
+"""Most points of :func:`cartesian_segment` (10 m at the default 5 mm spacing, five times
+the Panda's reach). A goal that needs more is not one the arm can reach (ValueError)."""
 
 
 # --------------------------------------------------------------------------- #

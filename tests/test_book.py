@@ -289,6 +289,35 @@ def test_api_entries_put_their_description_under_the_type():
     assert not wrong, "a description in the type's place:\n" + "\n".join(wrong)
 
 
+def _attribute_docstrings(tree: ast.Module) -> list[ast.Constant]:
+    """The docstrings of a module's constants, class attributes and properties."""
+    found = []
+    for parent in ast.walk(tree):
+        body = getattr(parent, "body", None)
+        if isinstance(body, list):
+            found += [b.value for a, b in zip(body, body[1:], strict=False)
+                      if isinstance(a, (ast.Assign, ast.AnnAssign)) and isinstance(b, ast.Expr)
+                      and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)]
+        if isinstance(parent, ast.FunctionDef) and ast.get_docstring(parent) and any(
+                getattr(d, "id", None) == "property" for d in parent.decorator_list):
+            found.append(parent.body[0].value)
+    return found
+
+
+def test_api_constants_do_not_start_with_a_type():
+    # Napoleon reads the first line of a constant's, attribute's or property's docstring
+    # as "type: description": "Longest edge of an obstacle [m]: ten times the robot's
+    # reach." became the description "ten times the robot's reach" of that type.
+    roles = re.compile(r":\w+:`[^`]*`|``[^`]*``|`[^`]*`")
+    typed = []
+    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
+        for doc in _attribute_docstrings(ast.parse(path.read_text())):
+            first = doc.value.strip().splitlines()[0]
+            if ":" in roles.sub("", first):
+                typed.append(f"{path.name}:{doc.lineno}: {first}")
+    assert not typed, "a colon in the first line:\n" + "\n".join(typed)
+
+
 def test_an_api_page_is_led_by_its_module_docstring():
     # A sentence of the page's own above the docstring's summary said the same thing
     # twice, and the two drifted apart (control's still named the loop it had lost).

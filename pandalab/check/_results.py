@@ -15,7 +15,7 @@ EXERCISE_TAG = "exercise"
 SOLUTION_TAG = "solution"
 
 EXERCISES: dict[str, str] = {}
-"""Every checker by name, with its kind: ``"compute"`` or ``"why"``."""
+"""Every checker by name, with its kind (``"compute"`` or ``"why"``)."""
 
 KINDS = ("compute", "why")
 F = TypeVar("F", bound=Callable[..., "CheckResult"])

@@ -43,7 +43,7 @@ from pandalab.sim import PandaSim
 N = robot.N_JOINTS
 
 GRAVITY_COMPENSATIONS = ("none", "two_sided")
-"""Options of :func:`collect_gravity`: one rest per target, or the mean of two rests
+"""Options of :func:`collect_gravity`. One rest per target, or the mean of two rests
 approached from either side of the friction band."""
 
 

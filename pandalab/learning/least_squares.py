@@ -56,7 +56,7 @@ from pandalab.learning.data import GravityDataset, MassDataset
 
 N = robot.N_JOINTS
 N_PARAMS = 4 * N
-"""Size of :math:`\\theta`: ``[m_l, m_l c_lx, m_l c_ly, m_l c_lz]`` for links 1..7."""
+"""Size of :math:`\\theta`, ``[m_l, m_l c_lx, m_l c_ly, m_l c_lz]`` for links 1..7."""
 
 _A, _D, _ALPHA, _THETA0 = kinematics.MDH_TABLE[:N].T
 _CA, _SA = np.cos(_ALPHA), np.sin(_ALPHA)
@@ -245,7 +245,7 @@ def fit_gravity(ds: GravityDataset, rcond: float = 1e-8) -> GravityLS:
 # Mass matrix: linear in each link's mass, first moment and inertia
 # --------------------------------------------------------------------------- #
 N_MASS_PARAMS = 10 * N
-"""Size of the mass-matrix parameter vector: per link ``[m, m c (3), I_o (6)]``,
+"""Size of the mass-matrix parameter vector. Per link ``[m, m c (3), I_o (6)]``,
 ``I_o = [Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` about the link origin, in the link frame."""
 
 _IU, _JU = np.triu_indices(N)

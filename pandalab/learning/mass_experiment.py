@@ -63,17 +63,17 @@ N = robot.N_JOINTS
 _LIMITS = robot.joint_limits()
 
 MASS_COMPENSATIONS = ("none", "coulomb")
-"""Options of :func:`collect_mass`: raw probes, or the two-sided gravity estimate and
+"""Options of :func:`collect_mass`. Raw probes, or the two-sided gravity estimate and
 the Coulomb torque :math:`\\mu\\,\\mathrm{sign}(\\dot q)` subtracted from each probe."""
 PROBE_DESIGNS = ("symmetric", "one_sided")
-"""Probe sets of :func:`collect_mass`: each probe and its negative, or the probes alone
+"""Probe sets of :func:`collect_mass`. Each probe and its negative, or the probes alone
 (Eq. 7 as written)."""
 ACCELERATION_METHODS = ("fit", "velocity")
-"""Acceleration estimators of :func:`collect_mass`: a quadratic fit to the measured
+"""Acceleration estimators of :func:`collect_mass`. A quadratic fit to the measured
 angles, or the one-step difference of the measured velocities."""
 
 ENCODER_NOISE_STD = 3e-5
-"""The encoder noise [rad] the defaults are chosen for: the geometric middle of the
+"""The encoder noise [rad] the defaults are chosen for. The geometric middle of the
 1e-5..1e-4 rad a Panda's joint readings scatter by."""
 
 
@@ -103,14 +103,14 @@ class WindowStudy:
 
 # -- mass matrix ---------------------------------------------------------------------
 HADAMARD_CORE = scipy.linalg.hadamard(8)[1:, 1:].astype(float)
-r"""The 7x7 ±1 probe pattern: Sylvester's Hadamard matrix of order 8 without its
+r"""The 7x7 ±1 probe pattern. Sylvester's Hadamard matrix of order 8 without its
 all-ones row and column. :math:`SS^\top = 8I - \mathbf 1\mathbf 1^\top`, so its
 singular values are :math:`\sqrt 8` (six times) and 1: condition number
 :math:`2\sqrt 2`. Every probe pushes every joint by its full amplitude, so under
 friction every joint breaks away and the sign of its motion is known."""
 
 PROBE_TORQUE = np.array([10.0, 10.0, 5.0, 5.0, 2.0, 2.0, 1.0])
-"""Probe amplitude per joint at ``probe_scale = 1`` [N m]: at least 3x the identified
+"""Probe amplitude per joint at ``probe_scale = 1`` [N m]. At least 3x the identified
 static levels (so that every joint breaks away) and scaled to the rough inertia
 seen by each joint, so that the accelerations are tens of rad/s^2."""
 
