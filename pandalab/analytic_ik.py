@@ -89,12 +89,18 @@ _ZERO_A, _ZERO_D = (0, 1, 2, 5), (1, 3, 5, 6)
 class ArmGeometry:
     """Lengths of the Panda's arm that its closed-form inverse kinematics needs."""
 
-    d1: float    # base to shoulder, along z_0 [m]
-    d3: float    # shoulder to joint 3's origin, along z_3 [m]
-    a3: float    # to the elbow O_4, along x_3 [m]
-    a4: float    # from the elbow, along x_4 [m]
-    d5: float    # on to the wrist point W, along z_5 [m]
-    a6: float    # from W to axis 7, along x_6 [m]
+    #: Base to shoulder, along :math:`z_0` [m].
+    d1: float
+    #: Shoulder to joint 3's origin, along :math:`z_3` [m].
+    d3: float
+    #: Joint 3's origin to the elbow :math:`O_4`, along :math:`x_3` [m].
+    a3: float
+    #: From the elbow, along :math:`x_4` [m].
+    a4: float
+    #: On to the wrist point :math:`W`, along :math:`z_5` [m].
+    d5: float
+    #: From :math:`W` to axis 7, along :math:`x_6` [m].
+    a6: float
 
     @classmethod
     def from_mdh(cls, table) -> ArmGeometry:

@@ -154,15 +154,24 @@ class FrankaConfig:
     realtime: bool = False
     """``RealtimeConfig.kEnforce`` if True (a real-time kernel, required on a real arm
     for a reliable loop), ``kIgnore`` if False (a desktop, a protocol simulator)."""
-    max_torque_rate: float = MAX_TORQUE_RATE          # [N m/s], at most 1000
-    lower_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)   # [N m]
-    upper_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)   # [N m]
-    lower_force_thresholds: tuple = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)          # [N, N m]
-    upper_force_thresholds: tuple = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)          # [N, N m]
-    start_tolerance: float = 0.02     # [rad] largest |q - q_d(0)| of a joint at the start
-    max_error: float | None = 0.2     # [rad] finish the motion when tracking is lost
-    timeout: float | None = None      # [s] wall-clock bound; default 2 x duration + 5 s
-    hold_gc: bool = True              # no garbage collection inside the loop
+    #: Largest change of the command per joint [N m/s], at most 1000.
+    max_torque_rate: float = MAX_TORQUE_RATE
+    #: Joint torques above which a contact is reported [N m].
+    lower_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)
+    #: Joint torques above which the reflex stops the arm [N m].
+    upper_torque_thresholds: tuple = (20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0)
+    #: Cartesian forces and torques above which a contact is reported [N, N m].
+    lower_force_thresholds: tuple = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
+    #: Cartesian forces and torques above which the reflex stops the arm [N, N m].
+    upper_force_thresholds: tuple = (20.0, 20.0, 20.0, 25.0, 25.0, 25.0)
+    #: Largest :math:`|q - q_d(0)|` of a joint at the start [rad].
+    start_tolerance: float = 0.02
+    #: Tracking error at which the motion is finished early [rad], or None for never.
+    max_error: float | None = 0.2
+    #: Wall-clock bound [s], or None for twice the duration plus 5 s.
+    timeout: float | None = None
+    #: No garbage collection inside the loop.
+    hold_gc: bool = True
 
     def __post_init__(self):
         as_positive(self.max_torque_rate, "max_torque_rate", 1000.0)

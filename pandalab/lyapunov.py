@@ -61,18 +61,30 @@ class LyapunovAnalysis:
     :func:`slotine_li_lyapunov` and :func:`proposal_lyapunov`.
     """
 
+    #: Name of the control law.
     name: str
+    #: The arm the loop is closed around.
     arm: SymbolicArm
-    tau: sp.ImmutableMatrix                  # the control law, (n, 1) [N m]
-    M_ddq: sp.ImmutableMatrix                # closed loop M(q) ddq = tau - C dq - G, (n, 1)
-    rates: Mapping[sp.Symbol, sp.Expr]       # d/dt of q, q_d, dq_d, a-hat (dq via M_ddq)
-    V: sp.Expr                               # the candidate [J]
-    V_dot: sp.Expr                           # dV/dt along the closed loop [W]
-    claim: sp.Expr                           # what the proof says V_dot equals
-    symbols: Mapping[str, sp.ImmutableMatrix]  # q_d, dq_d, ddq_d, q_tilde, a, a_hat, Y, ...
-    gains: Mapping[str, sp.ImmutableMatrix]  # K_P, K_D, Lambda, Gamma (those the law has)
-    regulation: bool                         # True: q_d is a constant set point
-    assumptions: tuple[str, ...]             # what the result needs, in words
+    #: The control law, (n, 1) [N m].
+    tau: sp.ImmutableMatrix
+    #: Closed loop M(q) ddq = tau - C dq - G, (n, 1).
+    M_ddq: sp.ImmutableMatrix
+    #: D/dt of q, q_d, dq_d, a-hat (dq via M_ddq).
+    rates: Mapping[sp.Symbol, sp.Expr]
+    #: The candidate [J].
+    V: sp.Expr
+    #: DV/dt along the closed loop [W].
+    V_dot: sp.Expr
+    #: What the proof says V_dot equals.
+    claim: sp.Expr
+    #: ``q_d``, ``dq_d``, ``ddq_d``, ``q_tilde``, ``a``, ``a_hat``, ``Y``, ... by name.
+    symbols: Mapping[str, sp.ImmutableMatrix]
+    #: K_P, K_D, Lambda, Gamma (those the law has).
+    gains: Mapping[str, sp.ImmutableMatrix]
+    #: True if :math:`q_d` is a constant set point.
+    regulation: bool
+    #: What the result needs, in words.
+    assumptions: tuple[str, ...]
 
     def holds(self) -> bool:
         r"""Whether :math:`\dot V` equals ``claim`` identically (by :func:`is_zero`)."""

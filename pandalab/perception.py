@@ -34,11 +34,16 @@ class Detection:
     ``depth`` the median metric depth over them.
     """
 
-    u: float              # [px]
-    v: float              # [px]
-    depth: float          # [m]
+    #: Column of the centroid [px].
+    u: float
+    #: Row of the centroid [px].
+    v: float
+    #: Median depth over the object's pixels [m].
+    depth: float
+    #: Number of the object's pixels.
     n_pixels: int
-    mask: np.ndarray      # (H, W) bool: the pixels taken as the object
+    #: The pixels taken as the object, a bool array of shape (H, W).
+    mask: np.ndarray
 
     @property
     def z(self) -> np.ndarray:

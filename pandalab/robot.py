@@ -85,21 +85,30 @@ def _read_csv(name: str) -> list[dict[str, str]]:
 class JointLimits:
     """Joint limits of the arm, each of shape (7,)."""
 
-    q_min: np.ndarray      # [rad]
-    q_max: np.ndarray      # [rad]
-    dq_max: np.ndarray     # [rad/s]
-    ddq_max: np.ndarray    # [rad/s^2]
-    tau_max: np.ndarray    # [N m]
+    #: Lower joint angles [rad].
+    q_min: np.ndarray
+    #: Upper joint angles [rad].
+    q_max: np.ndarray
+    #: Largest joint speeds [rad/s].
+    dq_max: np.ndarray
+    #: Largest joint accelerations [rad/s^2].
+    ddq_max: np.ndarray
+    #: Largest joint torques [N m].
+    tau_max: np.ndarray
 
 
 @dataclass(frozen=True)
 class LinkInertial:
     """Inertial parameters of one link, in its URDF link frame."""
 
+    #: URDF name of the link.
     name: str
-    mass: float            # [kg]
-    com: np.ndarray        # centre of mass in the link frame, (3,) [m]
-    inertia: np.ndarray    # about the centre of mass, axes of the link frame, (3, 3) [kg m^2]
+    #: Mass of the link [kg].
+    mass: float
+    #: Centre of mass in the link frame, (3,) [m].
+    com: np.ndarray
+    #: About the centre of mass, axes of the link frame, (3, 3) [kg m^2].
+    inertia: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -109,9 +118,12 @@ class FrictionParameters:
     ``tau_f = phi1 / (1 + exp(-phi2 (dq + phi3))) - phi1 / (1 + exp(-phi2 phi3))``.
     """
 
-    phi1: np.ndarray       # [N m]
-    phi2: np.ndarray       # [s/rad]
-    phi3: np.ndarray       # [rad/s]
+    #: Friction amplitudes [N m].
+    phi1: np.ndarray
+    #: Slopes of the sigmoid [s/rad].
+    phi2: np.ndarray
+    #: Velocity offsets of the sigmoid [rad/s].
+    phi3: np.ndarray
 
 
 @functools.cache

@@ -80,13 +80,20 @@ class CameraConfig:
     ``0 < near <= 10`` and ``near < far <= 1000`` [m], noise levels >= 0.
     """
 
-    width: int = 160                  # [px]
-    height: int = 120                 # [px]
-    fov_vertical_deg: float = 45.0    # [deg]
-    near: float = 0.02                # [m]
-    far: float = 2.0                  # [m]
-    depth_noise_std: float = 0.0      # Gaussian noise on metric depth [m]
-    rgb_noise_std: float = 0.0        # Gaussian noise on colour [0..255 levels]
+    #: Image width [px].
+    width: int = 160
+    #: Image height [px].
+    height: int = 120
+    #: Vertical field of view [deg].
+    fov_vertical_deg: float = 45.0
+    #: Near clipping plane [m].
+    near: float = 0.02
+    #: Far clipping plane [m].
+    far: float = 2.0
+    #: Gaussian noise on metric depth [m].
+    depth_noise_std: float = 0.0
+    #: Gaussian noise on colour [0..255 levels].
+    rgb_noise_std: float = 0.0
 
     def __post_init__(self):
         # Checked here, once: PyBullet turns a bad size into an abort, near = 0 into inf depth.
@@ -120,19 +127,26 @@ class CameraImage:
     ``T_world_camera @ [z (u - cx)/fx, z (v - cy)/fy, z, 1]``.
     """
 
-    rgb: np.ndarray             # (H, W, 3) uint8
-    depth: np.ndarray           # (H, W) metric depth along the optical axis [m]
-    segmentation: np.ndarray    # (H, W) int: PyBullet body id, -1 for background
-    K: np.ndarray               # (3, 3) intrinsics [px]
-    T_world_camera: np.ndarray  # (4, 4) camera pose in the world
+    #: (H, W, 3) uint8.
+    rgb: np.ndarray
+    #: (H, W) metric depth along the optical axis [m].
+    depth: np.ndarray
+    #: PyBullet body id of each pixel, -1 for the background, shape (H, W).
+    segmentation: np.ndarray
+    #: (3, 3) intrinsics [px].
+    K: np.ndarray
+    #: (4, 4) camera pose in the world.
+    T_world_camera: np.ndarray
 
 
 @dataclass(frozen=True)
 class JointReading:
     """What the joint encoders report: the true state plus Gaussian noise."""
 
-    q: np.ndarray   # (7,) [rad]
-    dq: np.ndarray  # (7,) [rad/s]
+    #: (7,) [rad].
+    q: np.ndarray
+    #: (7,) [rad/s].
+    dq: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -203,12 +217,19 @@ class Faults:
 class FaultLog:
     """What :class:`Faults` did during a run (counts, and when the events fired [s])."""
 
+    #: Encoder readings dropped (the last one repeated).
     readings_dropped: int = 0
+    #: Encoder readings that carried a spike.
     readings_spiked: int = 0
+    #: Camera frames dropped.
     frames_dropped: int = 0
+    #: Camera frames with the object hidden.
     frames_occluded: int = 0
+    #: When the last object left the table [s], or None.
     lift_off_time: float | None = None
+    #: When the object's mass changed [s], or None.
     mass_changed_at: float | None = None
+    #: When the grip failed [s], or None.
     slipped_at: float | None = None
 
 

@@ -339,21 +339,36 @@ class SymbolicArm:
     Built by :func:`planar_arm`.
     """
 
+    #: Number of links.
     n: int
-    q: sp.ImmutableMatrix        # joint angles q_i [rad]
-    dq: sp.ImmutableMatrix       # joint velocities [rad/s]
-    ddq: sp.ImmutableMatrix      # joint accelerations [rad/s^2]
-    m: tuple[sp.Symbol, ...]     # link masses [kg]
-    l: tuple[sp.Symbol, ...]     # link lengths, joint i to joint i + 1 [m]
-    r: tuple[sp.Symbol, ...]     # joint i to the centre of mass of link i [m]
-    I: tuple[sp.Symbol, ...]     # inertia about the centre of mass [kg m^2]
-    g: sp.Symbol                 # gravitational acceleration, along -y [m/s^2]
-    p_c: tuple[sp.ImmutableMatrix, ...]  # centre of mass of each link, (2, 1) [m]
-    T: sp.Expr                   # kinetic energy [J]
-    V: sp.Expr                   # potential energy [J]
-    M: sp.ImmutableMatrix        # mass matrix [kg m^2]
-    C: sp.ImmutableMatrix        # Coriolis matrix, Christoffel form [kg m^2/s]
-    G: sp.ImmutableMatrix        # gravity torques [N m]
+    #: Joint angles q_i [rad].
+    q: sp.ImmutableMatrix
+    #: Joint velocities [rad/s].
+    dq: sp.ImmutableMatrix
+    #: Joint accelerations [rad/s^2].
+    ddq: sp.ImmutableMatrix
+    #: Link masses [kg].
+    m: tuple[sp.Symbol, ...]
+    #: Link lengths, joint i to joint i + 1 [m].
+    l: tuple[sp.Symbol, ...]
+    #: Joint i to the centre of mass of link i [m].
+    r: tuple[sp.Symbol, ...]
+    #: Inertia about the centre of mass [kg m^2].
+    I: tuple[sp.Symbol, ...]
+    #: Gravitational acceleration, along -y [m/s^2].
+    g: sp.Symbol
+    #: Centre of mass of each link, (2, 1) [m].
+    p_c: tuple[sp.ImmutableMatrix, ...]
+    #: Kinetic energy [J].
+    T: sp.Expr
+    #: Potential energy [J].
+    V: sp.Expr
+    #: Mass matrix [kg m^2].
+    M: sp.ImmutableMatrix
+    #: Coriolis matrix, Christoffel form [kg m^2/s].
+    C: sp.ImmutableMatrix
+    #: Gravity torques [N m].
+    G: sp.ImmutableMatrix
 
     @property
     def L(self) -> sp.Expr:

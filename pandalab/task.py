@@ -273,7 +273,9 @@ def _compensates(options: TaskOptions) -> bool:
 class PhaseTiming:
     """Simulated and wall-clock time spent in one phase [s]."""
 
+    #: Simulated time [s].
     sim_s: float = 0.0
+    #: Wall-clock time [s].
     wall_s: float = 0.0
 
 
@@ -287,17 +289,29 @@ class TaskLog:
     ``dq_est``, the joint filter's estimates.
     """
 
+    #: Time of each row [s], shape (K,).
     t: np.ndarray
+    #: True joint angles [rad], shape (K, 7).
     q: np.ndarray
+    #: Desired joint angles [rad], shape (K, 7).
     q_d: np.ndarray
+    #: Commanded joint torques [N m], shape (K, 7).
     tau: np.ndarray
+    #: The adaptive law's payload-mass estimate [kg], shape (K,).
     m_hat: np.ndarray
+    #: Opening of each finger [m], shape (K,).
     fingers: np.ndarray
+    #: The object's true position [m], shape (K, 3).
     object_position: np.ndarray
+    #: The object's true orientation (xyzw), shape (K, 4).
     object_quaternion: np.ndarray
-    phase: np.ndarray            # index into PHASES of each row
+    #: Index into PHASES of each row.
+    phase: np.ndarray
+    #: True joint velocities [rad/s], shape (K, 7).
     dq: np.ndarray
+    #: The joint filter's angles [rad], shape (K, 7).
     q_est: np.ndarray
+    #: The joint filter's velocities [rad/s], shape (K, 7).
     dq_est: np.ndarray
 
 
@@ -415,10 +429,14 @@ class Keyframes:
     way the object's faces are aligned.
     """
 
-    pre_grasp: np.ndarray   # CLEARANCE above the grasp
-    grasp: np.ndarray       # GRASP_DEPTH below the object's top, at its centre
-    pre_place: np.ndarray   # CLEARANCE above the place
-    place: np.ndarray       # the grasp point where the object stands at GOAL_XY
+    #: :data:`CLEARANCE` above the grasp.
+    pre_grasp: np.ndarray
+    #: :data:`GRASP_DEPTH` below the object's top, at its centre.
+    grasp: np.ndarray
+    #: :data:`CLEARANCE` above the place.
+    pre_place: np.ndarray
+    #: The grasp point when the object stands at :data:`GOAL_XY`.
+    place: np.ndarray
 
 
 PLACE_HEIGHT = 0.002

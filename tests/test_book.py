@@ -306,16 +306,43 @@ def _attribute_docstrings(tree: ast.Module) -> list[ast.Constant]:
 
 def test_api_constants_do_not_start_with_a_type():
     # Napoleon reads the first line of a constant's, attribute's or property's docstring
-    # as "type: description": "Longest edge of an obstacle [m]: ten times the robot's
-    # reach." became the description "ten times the robot's reach" of that type.
+    # (or #: comment) as "type: description": "Longest edge of an obstacle [m]: ten
+    # times the robot's reach." became the description "ten times ..." of that type.
     roles = re.compile(r":\w+:`[^`]*`|``[^`]*``|`[^`]*`")
     typed = []
     for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
-        for doc in _attribute_docstrings(ast.parse(path.read_text())):
-            first = doc.value.strip().splitlines()[0]
-            if ":" in roles.sub("", first):
-                typed.append(f"{path.name}:{doc.lineno}: {first}")
+        text = path.read_text()
+        firsts = [(doc.lineno, doc.value.strip().splitlines()[0])
+                  for doc in _attribute_docstrings(ast.parse(text))]
+        firsts += [(n, line.strip()[3:]) for n, line in enumerate(text.splitlines(), 1)
+                   if line.lstrip().startswith("#: ")]          # a field's doc comment
+        typed += [f"{path.name}:{n}: {first}" for n, first in firsts
+                  if ":" in roles.sub("", first)]
     assert not typed, "a colon in the first line:\n" + "\n".join(typed)
+
+
+def test_api_record_fields_are_documented():
+    # A dataclass's or NamedTuple's field shows on its API page only with a doc: a
+    # "#:" comment above it, a string below it, or an entry in the class's Attributes.
+    bare = []
+    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
+        lines = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(node, ast.ClassDef) or node.name.startswith("_") or not (
+                    any("dataclass" in ast.unparse(d) for d in node.decorator_list)
+                    or any(ast.unparse(b) == "NamedTuple" for b in node.bases)):
+                continue
+            doc = "\n" + (ast.get_docstring(node) or "")
+            for field, after in zip(node.body, [*node.body[1:], None], strict=True):
+                if not isinstance(field, ast.AnnAssign) or field.target.id.startswith("_"):
+                    continue
+                documented = (lines[field.lineno - 2].lstrip().startswith("#:")
+                              or isinstance(after, ast.Expr)
+                              and isinstance(after.value, ast.Constant)
+                              or f"\n{field.target.id} :" in doc)
+                if not documented:
+                    bare.append(f"{path.name}: {node.name}.{field.target.id}")
+    assert not bare, "fields without a doc:\n" + "\n".join(bare)
 
 
 def test_an_api_page_is_led_by_its_module_docstring():

@@ -44,7 +44,9 @@ class CheckResult:
     Not yet: no answer yet: replace None with your gain K
     """
 
+    #: Whether the answer is right.
     passed: bool
+    #: What the check found, as the reader sees it.
     message: str
 
     @classmethod

@@ -47,15 +47,24 @@ class TrainingReport:
     one entry per epoch: Adam epochs first, then L-BFGS epochs.
     """
 
+    #: Training loss, one entry per epoch.
     train_loss: tuple[float, ...]
+    #: Validation loss, one entry per epoch.
     val_loss: tuple[float, ...]
-    best_epoch: int            # index into the histories of the weights returned
+    #: Index into the histories of the weights returned.
+    best_epoch: int
+    #: Validation loss of the weights returned.
     best_val_loss: float
-    adam_epochs: int           # epochs run by Adam; the rest of the history is L-BFGS
-    wall_time_s: float         # [s]
-    stopped_early: bool        # patience or the time budget ended a phase early
-    stop_reason: str           # what ended the last phase: "epochs", "patience", "time budget"
-    val_index: np.ndarray      # the samples kept out of training, indices into the dataset
+    #: Epochs run by Adam; the rest of the history is L-BFGS.
+    adam_epochs: int
+    #: Wall-clock time of the training [s].
+    wall_time_s: float
+    #: Patience or the time budget ended a phase early.
+    stopped_early: bool
+    #: What ended the last phase, ``"epochs"``, ``"patience"`` or ``"time budget"``.
+    stop_reason: str
+    #: The samples kept out of training, indices into the dataset.
+    val_index: np.ndarray
 
 
 @dataclass
