@@ -94,6 +94,11 @@ sphinx:
     # tables, relative to this folder (make book-test passes an absolute path).
     pandalab_benchmark_results: ../benchmarks/results
     autodoc_member_order: bysource
+    # A reference to a name the API pages do not document fails the -W build; the
+    # types of numpy-style parameter lists ("array_like, shape (7,)") are not names.
+    nitpicky: true
+    nitpick_ignore_regex:
+      - [py:class, .*]
     autodoc_typehints: description
     # Types beside the parameters a docstring documents: with "all", a dataclass's
     # fields came twice, as bare constructor parameters above their Attributes.

@@ -816,7 +816,7 @@ class ClearanceGuard:
     def check(self, q, dq=None) -> float | None:
         """None if every pair keeps ``floor`` at ``q`` (7,) [rad] and at ``q + horizon *
         dq`` (``dq`` [rad/s]); else the smallest clearance found [m] (negative is
-        penetration), and :attr:`tripped` says between which bodies, and whether ahead.
+        penetration), and ``tripped`` says between which bodies, and whether ahead.
 
         Raises
         ------

@@ -108,7 +108,7 @@ def as_gain(K, name: str, n: int = N) -> np.ndarray:
 GAIN_BOUND = 1e6
 """Largest magnitude of a gain's entry accepted by :func:`as_gain`. A thousand times
 the stiffest joint servo (600 N m/rad), small enough that a gain times any accepted
-state (:data:`pandalab._checks.RATE_BOUND`) stays finite."""
+state (every entry within 1e6) stays finite."""
 
 
 PD_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
@@ -567,13 +567,13 @@ class RigidPayloadController(AdaptiveController):
         self.theta_hat[0] = value
 
     def restart_average(self) -> None:
-        """A new mean of :attr:`theta_hat`, as :meth:`AdaptiveController.restart_average`."""
+        """A new mean of ``theta_hat``, as :meth:`AdaptiveController.restart_average`."""
         super().restart_average()
         self._theta_sum = np.zeros_like(self.theta_hat)
 
     @property
     def theta_average(self) -> np.ndarray:
-        """Mean of :attr:`theta_hat` over the adapting periods since :meth:`restart_average`."""
+        """Mean of ``theta_hat`` over the adapting periods since :meth:`restart_average`."""
         return self._theta_sum / self._periods if self._periods else self.theta_hat.copy()
 
     @property
@@ -603,7 +603,7 @@ class RigidPayloadController(AdaptiveController):
 
     def lyapunov(self, M, theta_true, q, dq, q_d, dq_d) -> float:
         r""":math:`V = \tfrac12 s^\top M s + \tfrac12\tilde\theta^\top\Gamma^{-1}\tilde\theta`
-        (evaluation only); ``theta_true`` the true parameters of :attr:`parameters`,
+        (evaluation only); ``theta_true`` the true parameters of ``parameters``,
         or a float: a point mass of that many kilograms at the grasp point."""
         truth = np.zeros_like(self.theta_hat)
         if np.ndim(theta_true) == 0:

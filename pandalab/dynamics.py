@@ -247,7 +247,7 @@ class PandaModel:
     -----
     Queries accept ``q`` within the joint limits (give or take :data:`Q_TOLERANCE`)
     and velocities, accelerations and torques of magnitude up to
-    :data:`pandalab._checks.RATE_BOUND`; anything else raises ValueError.
+    1e6; anything else raises ValueError.
     :meth:`close` (or leaving a ``with`` block) ends the model's use: later queries
     raise :class:`~pandalab.errors.SimulationClosedError`.
 

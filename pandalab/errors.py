@@ -12,7 +12,7 @@ class PandalabError(Exception):
 
 
 class SimulationClosedError(PandalabError, RuntimeError):
-    """A :class:`~pandalab.sim.PandaSim` was used after :meth:`close`."""
+    """A :class:`~pandalab.sim.PandaSim` was used after its ``close()``."""
 
 
 class IKError(PandalabError):

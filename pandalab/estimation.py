@@ -275,12 +275,12 @@ class ReadingsFirstKalmanFilter(KalmanFilter):
     r"""filterpy's linear Kalman filter for readings that are the first states,
     :math:`H = [I \; 0]`: the joint filter's case.
 
-    Its :meth:`update` is filterpy's, Joseph form included, with the products by
+    Its ``update`` is filterpy's, Joseph form included, with the products by
     :math:`H` taken as slices: :math:`S = H P H^\top + R` is the leading block of
     :math:`P` plus :math:`R`, and :math:`P H^\top` is :math:`P`'s leading columns.
     Split in two, :meth:`innovation` then :meth:`correct`, it lets a gate use the
     same :math:`S^{-1}` as the gain. ``H`` is set at construction; an ``H`` put in
-    its place later makes :meth:`update` filterpy's general one.
+    its place later makes ``update`` filterpy's general one.
     """
 
     def __init__(self, dim_x: int, dim_z: int, dim_u: int = 0):
@@ -329,7 +329,7 @@ class PerJointKalmanFilter(ReadingsFirstKalmanFilter):
     :math:`P = [\operatorname{diag} a, \operatorname{diag} b; \operatorname{diag} b,
     \operatorname{diag} c]`, stays so through every predict and update: the filter
     is ``n`` two-state filters that share only their input. :meth:`predict` and
-    :meth:`update` then compute them on those diagonals, all joints at once,
+    ``update`` then compute them on those diagonals, all joints at once,
 
     .. math:: a^- = a + 2 f b + f^2 c + Q_{qq}, \quad b^- = b + f c + Q_{qv}, \quad
               c^- = c + Q_{vv};

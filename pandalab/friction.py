@@ -26,6 +26,7 @@ from pandalab._checks import as_vector
 
 FrictionKind = Literal["none", "viscous", "dry"]
 KINDS: tuple[str, ...] = ("none", "viscous", "dry")
+"""The friction models, by name."""
 
 
 @dataclass(frozen=True)

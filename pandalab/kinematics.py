@@ -315,8 +315,7 @@ def jacobian_dot(q, dq, frame: str = "grasp") -> np.ndarray:
     Parameters
     ----------
     q, dq : array_like, shape (7,)
-        Joint angles [rad] and velocities [rad/s], each ``|dq[j]| <=``
-        :data:`pandalab._checks.RATE_BOUND`.
+        Joint angles [rad] and velocities [rad/s], each ``|dq[j]| <= 1e6``.
     frame : str
         One of ``FRAMES`` (default ``"grasp"``).
 

@@ -207,7 +207,8 @@ class LandmarkFilter:
         ``q`` [rad], shape (7,), and ``P_q`` [rad²], shape (7, 7), are the joint
         estimate and its covariance that gave the pose (``T_world_camera`` =
         ``kinematics.fk(q, "camera")``; ``P_q`` the leading block of
-        :attr:`JointFilter.P`): the pose's uncertainty then adds to the detection's
+        :attr:`JointFilter.P <pandalab.estimation.JointFilter.P>`): the pose's uncertainty then
+        adds to the detection's
         noise. Without them the pose is taken as exact.
 
         Returns False (and changes nothing) for ``None``: no detection is not a

@@ -87,7 +87,8 @@ class LyapunovAnalysis:
     assumptions: tuple[str, ...]
 
     def holds(self) -> bool:
-        r"""Whether :math:`\dot V` equals ``claim`` identically (by :func:`is_zero`)."""
+        r"""Whether :math:`\dot V` equals ``claim`` identically (by
+        :func:`~pandalab.symbolic.is_zero`)."""
         return is_zero(self.V_dot - self.claim)
 
     def residual(self) -> sp.Expr:
@@ -142,7 +143,8 @@ def desired_symbols(n: int) -> tuple[sp.ImmutableMatrix, sp.ImmutableMatrix, sp.
 def gravity_regressor(arm: SymbolicArm) -> tuple[sp.ImmutableMatrix, sp.ImmutableMatrix]:
     r"""Gravity written as a regressor times base parameters, :math:`G(q) = Y_g(q)\, a_g`.
 
-    :func:`regressor` at :math:`\dot q_r = \ddot q_r = 0`: only the first moments of
+    :func:`~pandalab.symbolic.regressor` at :math:`\dot q_r = \ddot q_r = 0`: only the first
+    moments of
     mass remain.
 
     >>> regressor_g, a_g = gravity_regressor(planar_arm(2))
@@ -243,7 +245,7 @@ def pd_gravity_lyapunov(arm: SymbolicArm | int = 2) -> LyapunovAnalysis:
     Parameters
     ----------
     arm : SymbolicArm or int
-        The arm, or a link count for :func:`planar_arm`.
+        The arm, or a link count for :func:`~pandalab.symbolic.planar_arm`.
 
     Returns
     -------
@@ -337,7 +339,7 @@ def slotine_li_lyapunov(arm: SymbolicArm | int = 2, *, update: bool = True,
               \qquad \dot V = -s^\top K_D s
 
     with :math:`\tilde q = q - q_d`, :math:`\tilde a = \hat a - a`,
-    :math:`Y a = M\ddot q_r + C\dot q_r + G` (:func:`regressor`), :math:`K_D`
+    :math:`Y a = M\ddot q_r + C\dot q_r + G` (:func:`~pandalab.symbolic.regressor`), :math:`K_D`
     symmetric, :math:`\Lambda` and :math:`\Gamma` diagonal. The identity holds for
     any :math:`\Lambda`; its positive definiteness is needed only to get from
     :math:`s \to 0` to :math:`\tilde q \to 0`.
@@ -688,7 +690,7 @@ def closed_loop_ode(analysis: LyapunovAnalysis, values: Mapping[str | sp.Symbol,
     ----------
     analysis : LyapunovAnalysis
     values : mapping
-        The arm's parameters by name, e.g. :data:`TWO_LINK_PARAMS` (SI units).
+        The arm's parameters by name, e.g. :data:`~pandalab.two_link.TWO_LINK_PARAMS` (SI units).
     gains : mapping
         One entry per name in ``analysis.gains`` (``K_P``, ``K_D``, ``Lambda``,
         ``Gamma``): a positive scalar (times the identity), a (k,) diagonal or a

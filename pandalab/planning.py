@@ -6,7 +6,8 @@ is the Panda's (``planning.CollisionChecker`` is its old name here).
 
 * :func:`edge_is_free` checks a straight joint-space segment at a stated
   resolution, midpoints first. Every planner takes an ``edge_free`` instead,
-  e.g. :meth:`CollisionChecker.edge_is_free`, which certifies the whole
+  e.g. :meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`,
+  which certifies the whole
   segment from the clearances it measures (see below).
 * :func:`rrt` grows one tree from the start with a goal bias;
   :func:`rrt_connect` (Kuffner and LaValle, ICRA 2000) grows one tree from each
@@ -26,7 +27,8 @@ the distance from joint :math:`i` to any point it carries,
     \|J_v\|_2 \le \|J_v\|_F \le \sqrt{\textstyle\sum_i R_i^2} = v_\max ,
 
 where :math:`R_i` is the length of the kinematic chain from joint :math:`i` to
-the link plus that link's radius (:meth:`CollisionChecker.max_point_speed`;
+the link plus that link's radius
+(:meth:`CollisionChecker.max_point_speed <pandalab.collision.CollisionChecker.max_point_speed>`;
 about 2 m/rad for the Panda with an open hand).  Consecutive checks
 :math:`\delta` apart in joint space therefore move every point at most
 :math:`v_\max \delta`, and if each check keeps a clearance ``margin`` between
@@ -40,7 +42,8 @@ The same bound read the other way round needs no resolution: where a check
 measures a clearance :math:`d`, no point can close the gap to
 :math:`\text{margin} - \text{tolerance}` within :math:`(d - \text{margin} +
 \text{tolerance}) / v_\max` of it, so the next check can be that far along.
-:meth:`CollisionChecker.edge_is_free` checks edges so (conservative
+:meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>` checks
+edges so (conservative
 advancement, pair by pair), which certifies every configuration of the edge,
 not only the samples, and takes far fewer checks where the arm is clear of
 everything.
@@ -84,7 +87,7 @@ IsFree = Callable[[np.ndarray], bool]
 EdgeFree = Callable[[np.ndarray, np.ndarray], bool]
 """An edge validity test, ``edge_free(q_a, q_b) -> bool``, true if the straight segment
 between two configurations of shape (7,) is free, both ends included, e.g.
-:meth:`CollisionChecker.edge_is_free`."""
+:meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`."""
 
 
 @functools.lru_cache(maxsize=256)
@@ -151,7 +154,8 @@ def edge_is_free(q_a, q_b, is_free: IsFree, resolution: float = DEFAULT_RESOLUTI
 
     the two ends first, then midpoints breadth first (1/2, 1/4, 3/4, ...), and
     stops at the first collision. With :math:`v_\max` from
-    :meth:`CollisionChecker.max_point_speed`, no point of the robot moves more
+    :meth:`CollisionChecker.max_point_speed <pandalab.collision.CollisionChecker.max_point_speed>`,
+    no point of the robot moves more
     than :math:`v_\max \delta` between two checks (about 1 cm for the default
     :math:`\delta` = 0.005 rad; :math:`\delta = 0.001 / v_\max \approx 0.0005`
     rad keeps it under 1 mm).
@@ -323,7 +327,8 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
     q_start, q_goal : array_like, shape (7,)
         Start and goal configurations [rad].
     is_free : callable
-        ``is_free(q) -> bool``, e.g. :meth:`CollisionChecker.is_free`.
+        ``is_free(q) -> bool``, e.g.
+        :meth:`CollisionChecker.is_free <pandalab.collision.CollisionChecker.is_free>`.
     rng : numpy.random.Generator or int, optional
         Source of the samples (a seed for a new generator): same rng, same path.
     step : float
@@ -338,7 +343,8 @@ def rrt(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int | None 
         Edge-checking resolution [rad], see :func:`edge_is_free`.
     edge_free : callable, optional
         ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
-        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        :meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`
+        (then ``resolution`` is unused);
         default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns
@@ -399,7 +405,8 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
     q_start, q_goal : array_like, shape (7,)
         Start and goal configurations [rad].
     is_free : callable
-        ``is_free(q) -> bool``, e.g. :meth:`CollisionChecker.is_free`.
+        ``is_free(q) -> bool``, e.g.
+        :meth:`CollisionChecker.is_free <pandalab.collision.CollisionChecker.is_free>`.
     rng : numpy.random.Generator or int, optional
         Source of the samples (a seed for a new generator): same rng, same path.
     step : float
@@ -412,7 +419,8 @@ def rrt_connect(q_start, q_goal, is_free: IsFree, rng: np.random.Generator | int
         Edge-checking resolution [rad], see :func:`edge_is_free`.
     edge_free : callable, optional
         ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
-        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        :meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`
+        (then ``resolution`` is unused);
         default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns
@@ -545,7 +553,8 @@ def shortcut(path: Sequence, is_free: IsFree, rng: np.random.Generator | int | N
         Edge-checking resolution [rad].
     edge_free : callable, optional
         ``edge_free(q_a, q_b) -> bool`` for every edge, e.g.
-        :meth:`CollisionChecker.edge_is_free` (then ``resolution`` is unused);
+        :meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`
+        (then ``resolution`` is unused);
         default: :func:`edge_is_free` with ``is_free`` at ``resolution``.
 
     Returns

@@ -46,6 +46,7 @@ ENV_VAR = "PANDALAB_FRANKA_SIM_PYTHON"
 """Names the simulator environment's Python, overriding the search of :func:`find_python`."""
 
 READY = "pandalab-protocol-sim: ready"
+"""The line the simulator's process logs once it serves the arm."""
 
 _LAUNCHER = r"""
 import os, sys, threading, time, pathlib, tempfile

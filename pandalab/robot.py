@@ -42,7 +42,9 @@ N_JOINTS = 7
 """Number of arm joints."""
 
 JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, N_JOINTS + 1))
+"""URDF names of the arm joints, ``panda_joint1`` to ``panda_joint7``."""
 FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
+"""URDF names of the two finger joints."""
 FINGER_OPENING_MAX = 0.04
 """Travel of each finger [m]. The hand opens to 0.08 m."""
 
@@ -59,16 +61,17 @@ GRASP_OFFSET = 0.105
 """Distance from the hand frame to the grasp point along the hand's z [m] (the
 ``panda_grasptarget`` frame of the URDF, between the fingertips)."""
 
-# Pose of the eye-in-hand camera in the hand frame: 6 cm off the fingers' plane
-# along the hand's x, 4 cm down, looking along the hand's z (the approach
-# direction), image rows along the hand's x.  Chosen so that the fingers stay
-# out of a 58 deg field of view.
 T_HAND_CAMERA = np.array([
     [1.0, 0.0, 0.0, 0.06],
     [0.0, 1.0, 0.0, 0.0],
     [0.0, 0.0, 1.0, 0.04],
     [0.0, 0.0, 0.0, 1.0],
 ])
+"""Pose of the eye-in-hand camera in the hand frame [m], shape (4, 4).
+
+6 cm off the fingers' plane along the hand's x and 4 cm down, looking along the
+hand's z (the approach direction), image rows along the hand's x: the fingers stay
+out of a 58 deg field of view."""
 
 
 def _data_file(name: str) -> Path:

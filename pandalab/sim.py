@@ -54,6 +54,7 @@ GRASP_LINK = 11
 TABLE_SIZE = (1.3, 1.6, 0.05)
 """Table extent along x, y, z [m]; its top is the plane z = 0."""
 TABLE_CENTRE = (0.35, 0.0, -0.025)
+"""Centre of the table in the world frame [m], in front of the robot's base."""
 
 MAX_IMAGE_SIDE = 4096
 """Largest camera width or height [px]. TinyRenderer allocates the whole frame, and a

@@ -209,11 +209,11 @@ class Skills:
 
     # -- moving ------------------------------------------------------------------
     def move(self, path, speed: float | None = None, *, guarded: bool = False) -> None:
-        """Follow the joint ``path`` (K, 7), timed at ``speed`` (default :attr:`speed`).
+        """Follow the joint ``path`` (K, 7), timed at ``speed`` (default ``speed``).
 
         ``guarded``: a path free in the map (:meth:`plan`) is run under a
         :class:`~pandalab.collision.ClearanceGuard`: should the arm come within
-        :attr:`guard_clearance` of a collision in the map, where it is or where
+        ``guard_clearance`` of a collision in the map, where it is or where
         its velocity leads within :data:`GUARD_HORIZON`, the reference stops, the
         arm holds it for :data:`PROTECTIVE_STOP`, and the skill raises
         :class:`~pandalab.errors.TaskAbortedError` naming the two bodies. A
@@ -294,7 +294,7 @@ class Skills:
                guarded: bool = False) -> None:
         """Track ``traj``, then hold its end for ``hold`` [s] (``guarded``: see :meth:`move`).
 
-        While an object is held the motion runs in pieces of :attr:`grip_check_period`,
+        While an object is held the motion runs in pieces of ``grip_check_period``,
         the grip checked after each; the pieces sample the very times of the whole.
         """
         dt = self.sim.dt

@@ -26,11 +26,15 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-COLUMN_WIDTH = 6.5        # [in], the text column of the rendered book
-PANEL_HEIGHT = 2.2        # [in], one panel of a stacked figure
-# Okabe and Ito's palette, without yellow (too pale on white for thin lines).
+COLUMN_WIDTH = 6.5
+"""Width of a figure [in], the text column of the rendered book."""
+PANEL_HEIGHT = 2.2
+"""Height of one panel of a stacked figure [in]."""
 PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#56B4E9", "#E69F00", "#000000")
-JOINT_COLOURS = PALETTE   # seven joints, seven colours, the same on every page
+"""Okabe and Ito's colour-blind-safe palette, without its yellow (too pale on white
+for thin lines)."""
+JOINT_COLOURS = PALETTE
+"""The colour of each of the seven joints, the same on every page."""
 
 RC_PARAMS = {
     "figure.figsize": (COLUMN_WIDTH, 2.8),
@@ -51,6 +55,7 @@ RC_PARAMS = {
     "image.interpolation": "nearest",   # a matrix's entries as crisp squares
     "svg.hashsalt": "pandalab",         # the same SVG for the same figure
 }
+"""The matplotlib settings :func:`use_book_style` applies."""
 
 
 def use_book_style() -> None:

@@ -125,7 +125,7 @@ def _load_changed(m_hat: float, weighed: float) -> bool:
 
 
 PAYLOAD_LAWS = ("rigid", "point mass")
-"""The payload models the task's adaptive law can assume (:attr:`TaskOptions.payload_law`)."""
+"""The payload models the task's adaptive law can assume (``TaskOptions.payload_law``)."""
 
 
 @dataclass(frozen=True)
@@ -381,7 +381,7 @@ class PickPlaceResult:
 
     @property
     def weighed_mass_kg(self) -> float | None:
-        """The weighed mass [kg] (:attr:`weighing`), None if the run stopped before."""
+        """The weighed mass [kg] (``weighing``), None if the run stopped before."""
         return None if self.weighing is None else self.weighing.mass
 
     def replay_boxes(self) -> list[dict]:
@@ -564,7 +564,7 @@ class _PickAndPlace:
 
     def pick(self) -> None:
         """Plan to the object, weigh the empty hand above it, approach, grasp, lift it
-        back to the same configuration and weigh it there: :attr:`weighing`."""
+        back to the same configuration and weigh it there: ``weighing``."""
         poses = keyframes(self.object_estimate)
         self._enter("plan")
         self.checker.fingers = robot.FINGER_OPENING_MAX

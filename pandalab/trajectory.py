@@ -401,7 +401,8 @@ def cartesian_segment(q_start, T_goal, *, frame: str = "grasp", n_points: int | 
         p(s) = p_0 + s\,(p_1 - p_0), \qquad
         R(s) = \exp\!\big(s\,[\mathrm{rotvec}(R_1 R_0^T)]_\times\big)\, R_0 ,
 
-    and each point is solved by :func:`kinematics.ik` seeded with, and drawn towards
+    and each point is solved by :func:`kinematics.ik <pandalab.kinematics.ik>` seeded with, and
+    drawn towards
     (posture), the previous solution, without restarts, so that the path stays on one
     branch.
 
@@ -430,7 +431,8 @@ def cartesian_segment(q_start, T_goal, *, frame: str = "grasp", n_points: int | 
     ------
     IKError
         A point is unreachable from the previous one (``residual`` as in
-        :func:`kinematics.ik`), or the solution jumps by more than ``max_joint_step``.
+        :func:`kinematics.ik <pandalab.kinematics.ik>`), or the solution jumps by more than
+        ``max_joint_step``.
     ValueError
         A bad argument, or a goal so far that the default ``n_points`` would exceed
         :data:`MAX_CARTESIAN_POINTS`.

@@ -4,8 +4,8 @@
 process, which a crashed or interrupted kernel leaves orphaned, and whose scene
 lives only as long as that process.  A course page needs the opposite: a file that
 renders anywhere, offline, forever.  So this module builds meshcat's scene
-commands itself (:mod:`meshcat.geometry`, :mod:`meshcat.commands`,
-:mod:`meshcat.animation`), packs them with msgpack exactly as the server does for
+commands itself (``meshcat.geometry``, ``meshcat.commands``,
+``meshcat.animation``), packs them with msgpack exactly as the server does for
 its ``static_html()`` and writes one HTML page that inlines the viewer's
 JavaScript and replays the commands: no server, no network, no CDN.
 

@@ -7,12 +7,11 @@ cell a reader edits holds only ``answer = None`` and a call such as
 checker returns a :class:`CheckResult`, which shows as one line in a notebook and
 is truthy when the answer is right, so a solution cell can ``assert`` it.
 
-The checkers are grouped by the book's chapters (:mod:`pandalab.check.modeling`,
-:mod:`~pandalab.check.learning`, :mod:`~pandalab.check.perception`,
-:mod:`~pandalab.check.filtering`, :mod:`~pandalab.check.control`,
-:mod:`~pandalab.check.integration`, :mod:`~pandalab.check.real_arm`) and all
+The checkers are grouped by the book's chapters (``modeling``,
+``learning``, ``perception``, ``filtering``, ``control``, ``integration``,
+``real_arm``) and all
 importable from here. Each is
-registered in :data:`EXERCISES` with its kind: ``"compute"`` (a number, a
+registered in ``check.EXERCISES`` with its kind: ``"compute"`` (a number, a
 vector, a matrix) or ``"why"`` (predict, explain or diagnose: a choice among
 stated options, each with its explanation).
 

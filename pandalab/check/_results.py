@@ -22,7 +22,7 @@ F = TypeVar("F", bound=Callable[..., "CheckResult"])
 
 
 def exercise(kind: str) -> Callable[[F], F]:
-    """Register a checker in :data:`EXERCISES` as an exercise of ``kind``."""
+    """Register a checker in ``check.EXERCISES`` as an exercise of ``kind``."""
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
 

@@ -108,6 +108,7 @@ from pandalab.learning import inference
 
 N = robot.N_JOINTS
 DTYPE = torch.float64
+"""The networks' floating-point type (double precision, like the rest of pandalab)."""
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "silu": nn.SiLU}
 MASS_STRUCTURES = ("kinematic", "chain", "dense")
@@ -280,7 +281,8 @@ class GravityNet(nn.Module):
     Attributes
     ----------
     offset : Tensor, shape (7,)
-        Output offset [N m], set from the training labels by :func:`train_gravity`
+        Output offset [N m], set from the training labels by
+        :func:`~pandalab.learning.training.train_gravity`
         and saved with the weights (a buffer); zero in the potential structures.
     scale : Tensor, shape (7,)
         Output scale [N m], set and saved the same way. In the potential structures

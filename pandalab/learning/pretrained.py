@@ -37,6 +37,7 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data" / "learned"
 """Where the shipped checkpoints live."""
 GRAVITY_FILE, MASS_FILE, REPORT_FILE = "gravity.pt", "mass.pt", "report.json"
 ENSEMBLE_DIR = "ensemble"
+"""Folder of the bootstrap members' checkpoints, inside the model's folder."""
 ENSEMBLE_SIZE = 4
 """Bootstrap members :func:`train` writes beside the model."""
 
