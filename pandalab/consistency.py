@@ -19,8 +19,8 @@ Examples
 >>> low, high = chi2_band(dof=14, runs=20)
 >>> round(low, 1), round(high, 1)
 (11.8, 16.4)
->>> float(fraction_inside(np.array([12.0, 14.0, 20.0]), (low, high)))
-0.6666666666666666
+>>> round(fraction_inside(np.array([12.0, 14.0, 20.0]), (low, high)), 3)   # 2 of 3
+0.667
 """
 
 from __future__ import annotations
