@@ -65,21 +65,22 @@ class LyapunovAnalysis:
     name: str
     #: The arm the loop is closed around.
     arm: SymbolicArm
-    #: The control law, (n, 1) [N m].
+    #: The control law's torque, shape (n, 1) [N m].
     tau: sp.ImmutableMatrix
-    #: Closed loop M(q) ddq = tau - C dq - G, (n, 1).
+    #: The closed loop's :math:`M(q)\ddot q = \tau - C\dot q - G`, shape (n, 1).
     M_ddq: sp.ImmutableMatrix
-    #: D/dt of q, q_d, dq_d, a-hat (dq via M_ddq).
+    #: The time derivatives of :math:`q`, :math:`q_d`, :math:`\dot q_d` and :math:`\hat a`
+    #: (that of :math:`\dot q` follows from ``M_ddq``).
     rates: Mapping[sp.Symbol, sp.Expr]
-    #: The candidate [J].
+    #: The Lyapunov candidate [J].
     V: sp.Expr
-    #: DV/dt along the closed loop [W].
+    #: :math:`\dot V` along the closed loop [W].
     V_dot: sp.Expr
-    #: What the proof says V_dot equals.
+    #: What the proof says :math:`\dot V` equals.
     claim: sp.Expr
     #: ``q_d``, ``dq_d``, ``ddq_d``, ``q_tilde``, ``a``, ``a_hat``, ``Y``, ... by name.
     symbols: Mapping[str, sp.ImmutableMatrix]
-    #: K_P, K_D, Lambda, Gamma (those the law has).
+    #: The law's gains by name, ``K_P``, ``K_D``, ``Lambda``, ``Gamma`` (those it has).
     gains: Mapping[str, sp.ImmutableMatrix]
     #: True if :math:`q_d` is a constant set point.
     regulation: bool

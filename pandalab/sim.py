@@ -128,15 +128,15 @@ class CameraImage:
     ``T_world_camera @ [z (u - cx)/fx, z (v - cy)/fy, z, 1]``.
     """
 
-    #: (H, W, 3) uint8.
+    #: The colour image, uint8, shape (H, W, 3).
     rgb: np.ndarray
-    #: (H, W) metric depth along the optical axis [m].
+    #: Metric depth along the optical axis [m], shape (H, W).
     depth: np.ndarray
     #: PyBullet body id of each pixel, -1 for the background, shape (H, W).
     segmentation: np.ndarray
-    #: (3, 3) intrinsics [px].
+    #: The pinhole intrinsics [px], shape (3, 3).
     K: np.ndarray
-    #: (4, 4) camera pose in the world.
+    #: The optical frame's pose in the world, shape (4, 4).
     T_world_camera: np.ndarray
 
 
@@ -144,9 +144,9 @@ class CameraImage:
 class JointReading:
     """What the joint encoders report: the true state plus Gaussian noise."""
 
-    #: (7,) [rad].
+    #: Joint angles [rad], shape (7,).
     q: np.ndarray
-    #: (7,) [rad/s].
+    #: Joint velocities [rad/s], shape (7,).
     dq: np.ndarray
 
 
