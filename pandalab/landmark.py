@@ -208,8 +208,7 @@ class LandmarkFilter:
         estimate and its covariance that gave the pose (``T_world_camera`` =
         ``kinematics.fk(q, "camera")``; ``P_q`` the leading block of
         :attr:`JointFilter.P <pandalab.estimation.JointFilter.P>`): the pose's uncertainty then
-        adds to the detection's
-        noise. Without them the pose is taken as exact.
+        adds to the detection's noise. Without them the pose is taken as exact.
 
         Returns False (and changes nothing) for ``None``: no detection is not a
         measurement. A detection with a non-finite ``u`` or ``v``, or a depth

@@ -145,8 +145,7 @@ def gravity_regressor(arm: SymbolicArm) -> tuple[sp.ImmutableMatrix, sp.Immutabl
     r"""Gravity written as a regressor times base parameters, :math:`G(q) = Y_g(q)\, a_g`.
 
     :func:`~pandalab.symbolic.regressor` at :math:`\dot q_r = \ddot q_r = 0`: only the first
-    moments of
-    mass remain.
+    moments of mass remain.
 
     >>> regressor_g, a_g = gravity_regressor(planar_arm(2))
     >>> a_g.T

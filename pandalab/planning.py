@@ -7,8 +7,7 @@ is the Panda's (``planning.CollisionChecker`` is its old name here).
 * :func:`edge_is_free` checks a straight joint-space segment at a stated
   resolution, midpoints first. Every planner takes an ``edge_free`` instead,
   e.g. :meth:`CollisionChecker.edge_is_free <pandalab.collision.CollisionChecker.edge_is_free>`,
-  which certifies the whole
-  segment from the clearances it measures (see below).
+  which certifies the whole segment from the clearances it measures (see below).
 * :func:`rrt` grows one tree from the start with a goal bias;
   :func:`rrt_connect` (Kuffner and LaValle, ICRA 2000) grows one tree from each
   end and greedily connects them.

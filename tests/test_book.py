@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import doctest
+import functools
 import importlib.util
 import json
 import re
@@ -151,6 +152,14 @@ def test_extensions_for_the_api_pages():
         assert ext in extensions
 
 
+@functools.cache
+def _library_sources() -> tuple[tuple[str, str, ast.Module], ...]:
+    """(file name, text, syntax tree) of every module of the library, read once."""
+    return tuple((path.name, text, ast.parse(text))
+                 for path in sorted((BOOK.parent / "pandalab").rglob("*.py"))
+                 for text in [path.read_text()])
+
+
 ATTRIBUTES = re.compile(r"\n( *)Attributes\n\1-{5,}\n(.*?)"
                         r"(?=\n\1[A-Z][a-z]+\n\1-{5,}|\"\"\")", re.S)   # up to the next section
 
@@ -159,10 +168,10 @@ def test_api_attributes_name_one_attribute_each():
     # In an Attributes section napoleon reads "q, dq : ndarray" as the attribute dq of
     # type "q,": the API page loses the type and one name. Parameters may share a line.
     shared = []
-    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
-        for match in ATTRIBUTES.finditer(path.read_text()):
+    for name, text, _ in _library_sources():
+        for match in ATTRIBUTES.finditer(text):
             indent = match.group(1)
-            shared += [f"{path.name}: {line.strip()}" for line in match.group(2).splitlines()
+            shared += [f"{name}: {line.strip()}" for line in match.group(2).splitlines()
                        if re.match(rf"{indent}\w+(, *\w+)+ *:", line)]
     assert not shared, f"one attribute per entry: {shared}"
 
@@ -173,12 +182,12 @@ DOCTEST_LINE_LIMIT = 84   # characters: a longer line is cut at the API page's c
 def _library_docstrings() -> list[tuple[str, str]]:
     """(where, docstring) of every module, class and function of the library."""
     found = []
-    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
+    for name, _, tree in _library_sources():
+        for node in ast.walk(tree):
             if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef)):
                 doc = ast.get_docstring(node)
                 if doc:
-                    found.append((f"{path.name}:{getattr(node, 'name', 'module')}", doc))
+                    found.append((f"{name}:{getattr(node, 'name', 'module')}", doc))
     return found
 
 
@@ -198,13 +207,17 @@ def test_api_examples_fit_the_column():
 SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}$", re.M)
 
 
+def _sections(doc: str) -> list[tuple[str, str]]:
+    """(heading, body) of each numpy-style section of a docstring."""
+    return list(zip(SECTION.findall(doc), SECTION.split(doc)[2::2], strict=True))
+
+
 def test_api_examples_have_their_own_section():
     # Napoleon reads everything up to the next heading as part of a section: a doctest
     # right after Returns or Parameters became entries of that list on the API page.
     misplaced = []
     for where, doc in _library_docstrings():
-        for section, body in zip(SECTION.findall(doc), SECTION.split(doc)[2::2],
-                                 strict=True):
+        for section, body in _sections(doc):
             if section not in ("Examples", "Notes") and re.search(r"^>>> ", body, re.M):
                 misplaced.append(f"{where}: a doctest in {section}")
     assert not misplaced, "give them an Examples heading:\n" + "\n".join(misplaced)
@@ -281,8 +294,7 @@ def test_api_entries_put_their_description_under_the_type():
     entry = re.compile(r"^(\w+) : (.*)$")
     wrong = []
     for where, doc in _library_docstrings():
-        for section, body in zip(SECTION.findall(doc), SECTION.split(doc)[2::2],
-                                 strict=True):
+        for section, body in _sections(doc):
             if section in ("Parameters", "Attributes", "Returns", "Other Parameters"):
                 wrong += [f"{where}: {line}" for line in body.splitlines()
                           if (m := entry.match(line)) and re.search(r"\.$|:\w+:`", m[2])]
@@ -310,13 +322,12 @@ def test_api_constants_do_not_start_with_a_type():
     # times the robot's reach." became the description "ten times ..." of that type.
     roles = re.compile(r":\w+:`[^`]*`|``[^`]*``|`[^`]*`")
     typed = []
-    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
-        text = path.read_text()
+    for name, text, tree in _library_sources():
         firsts = [(doc.lineno, doc.value.strip().splitlines()[0])
-                  for doc in _attribute_docstrings(ast.parse(text))]
+                  for doc in _attribute_docstrings(tree)]
         firsts += [(n, line.strip()[3:]) for n, line in enumerate(text.splitlines(), 1)
                    if line.lstrip().startswith("#: ")]          # a field's doc comment
-        typed += [f"{path.name}:{n}: {first}" for n, first in firsts
+        typed += [f"{name}:{n}: {first}" for n, first in firsts
                   if ":" in roles.sub("", first)]
     assert not typed, "a colon in the first line:\n" + "\n".join(typed)
 
@@ -325,9 +336,9 @@ def test_api_record_fields_are_documented():
     # A dataclass's or NamedTuple's field shows on its API page only with a doc: a
     # "#:" comment above it, a string below it, or an entry in the class's Attributes.
     bare = []
-    for path in sorted((BOOK.parent / "pandalab").rglob("*.py")):
-        lines = path.read_text().splitlines()
-        for node in ast.walk(ast.parse("\n".join(lines))):
+    for name, text, tree in _library_sources():
+        lines = text.splitlines()
+        for node in ast.walk(tree):
             if not isinstance(node, ast.ClassDef) or node.name.startswith("_") or not (
                     any("dataclass" in ast.unparse(d) for d in node.decorator_list)
                     or any(ast.unparse(b) == "NamedTuple" for b in node.bases)):
@@ -341,7 +352,7 @@ def test_api_record_fields_are_documented():
                               and isinstance(after.value, ast.Constant)
                               or f"\n{field.target.id} :" in doc)
                 if not documented:
-                    bare.append(f"{path.name}: {node.name}.{field.target.id}")
+                    bare.append(f"{name}: {node.name}.{field.target.id}")
     assert not bare, "fields without a doc:\n" + "\n".join(bare)
 
 
